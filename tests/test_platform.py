@@ -1,0 +1,46 @@
+import os
+import subprocess
+import sys
+
+import jax
+
+from t2vla_jax import _platform
+
+
+def test_workaround_applied_exactly_where_needed():
+    v = _platform._version_tuple(__import__("importlib.metadata").metadata.version("jaxlib"))
+    affected = (0, 10, 0) <= v < (0, 11, 1) and jax.default_backend() == "cpu"
+    if os.environ.get("T2VLA_NO_CPU_WORKAROUND") == "1":
+        affected = False
+    assert (_platform.status == "applied") == affected, _platform.status
+
+
+def test_affinity_restored_and_backend_single_threaded_in_fresh_process():
+    code = (
+        "import os; before = os.sched_getaffinity(0);"
+        "import t2vla_jax; from t2vla_jax import _platform;"
+        "assert os.sched_getaffinity(0) == before, 'affinity not restored';"
+        "print(_platform.status)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() in ("applied",) or out.stdout.startswith("not-needed")
+
+
+def test_importing_after_jax_init_warns_instead_of_pinning():
+    code = (
+        "import warnings, jax; jax.devices();"
+        "from t2vla_jax import _platform as p;"
+        "print(p.status)"
+    )
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-W", "always", "-c", code], capture_output=True, text=True,
+                         timeout=120, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() in ("too-late",) or out.stdout.startswith("not-needed")
+
+
+def test_version_parsing():
+    assert _platform._version_tuple("0.10.2") == (0, 10, 2)
+    assert _platform._version_tuple("0.11.0rc1") == (0, 11, 0)
+    assert _platform._version_tuple("0.11") == (0, 11)

@@ -1,0 +1,120 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reference import dtw_reference
+from t2vla_jax.experts import ExpertPool
+from t2vla_jax.scoring import ScoringConfig, score_rollouts
+
+N_TASKS, GROUP, T, A, K = 2, 3, 6, 2, 3
+
+
+def _batch(seed=0):
+    rng = np.random.default_rng(seed)
+    n = N_TASKS * GROUP
+    actions = rng.normal(size=(n, T, A)).astype(np.float32)
+    lengths = rng.integers(2, T + 1, size=n)
+    actions[np.arange(T)[None] >= lengths[:, None]] = 1e6  # padding garbage must not matter
+    conf = rng.normal(size=n).astype(np.float32)
+    task = np.repeat(np.arange(N_TASKS), GROUP)
+    return jnp.asarray(actions), jnp.asarray(lengths), jnp.asarray(conf), jnp.asarray(task)
+
+
+@pytest.fixture(scope="module")
+def scorer():
+    def run(cfg, pool, actions, lengths, conf, task, kl, beta, epoch, success=None):
+        return score_rollouts(cfg, pool, actions, lengths, conf, task, task, kl, beta, epoch,
+                              n_groups=N_TASKS, env_success=success)
+    return jax.jit(run, static_argnums=0)
+
+
+def _numpy_scores(actions, lengths, conf, task, kl, beta):
+    """The same phase computed by hand, pair by pair, from an empty pool."""
+    actions, lengths, conf, task = map(np.asarray, (actions, lengths, conf, task))
+    rewards = np.zeros(len(conf))
+    for lt in range(N_TASKS):
+        members = np.where(task == lt)[0]
+        star = members[np.argmax(conf[members])]
+        valid_steps = np.concatenate([actions[i, : lengths[i]] for i in members])
+        lo, hi = valid_steps.min(0), valid_steps.max(0)
+        norm = lambda i: (actions[i, : lengths[i]] - lo) / (hi - lo)  # noqa: E731
+        for i in members:
+            d = dtw_reference(norm(i), norm(star))
+            sim = 1 / (1 + d / max(lengths[i], lengths[star]))
+            # Pool after insertion holds only the local expert: w = 0 and max pool sim = sim to it.
+            rewards[i] = sim - beta * kl[i, : lengths[i]].sum()
+    return rewards
+
+
+def test_scores_match_a_hand_computation(scorer):
+    actions, lengths, conf, task = _batch()
+    kl = jnp.asarray(np.random.default_rng(1).uniform(0, 0.1, size=(len(conf), T)).astype(np.float32))
+    pool, s = scorer(ScoringConfig(), ExpertPool.empty(N_TASKS, K, T, A), actions, lengths, conf, task, kl, 0.5, 0)
+    np.testing.assert_allclose(s.reward, _numpy_scores(actions, lengths, conf, task, np.asarray(kl), 0.5), rtol=2e-5)
+    for lt in range(N_TASKS):
+        star = int(s.expert_index[lt])
+        assert int(task[star]) == lt and float(s.sim_local[star]) == pytest.approx(1.0)
+    assert np.asarray(pool.valid).sum() == N_TASKS
+    np.testing.assert_allclose(s.fusion_w, 0.0)
+    adv = np.asarray(s.advantage).reshape(N_TASKS, GROUP)
+    np.testing.assert_allclose(adv.mean(1), 0, atol=1e-5)
+
+
+def test_pool_grows_and_weights_move_over_epochs(scorer):
+    pool = ExpertPool.empty(N_TASKS, K, T, A)
+    kl = jnp.zeros((N_TASKS * GROUP, T))
+    ws = []
+    for epoch in range(5):
+        actions, lengths, conf, task = _batch(epoch)
+        pool, s = scorer(ScoringConfig(), pool, actions, lengths, conf, task, kl, 0.0, epoch)
+        ws.append(np.asarray(s.fusion_w))
+        assert np.isfinite(np.asarray(s.reward)).all()
+        assert np.all((np.asarray(s.fusion_w) >= 0) & (np.asarray(s.fusion_w) <= 1))
+    assert np.asarray(pool.valid).sum() == N_TASKS * K
+    assert np.ptp(np.stack(ws)) > 0  # the weight reacts to the local expert's rank in the pool
+
+
+@pytest.mark.parametrize("mode", ["local_only", "global_only", "raw_confidence"])
+def test_other_self_reward_modes(scorer, mode):
+    actions, lengths, conf, task = _batch()
+    kl = jnp.zeros((len(conf), T))
+    _, s = scorer(ScoringConfig(mode=mode), ExpertPool.empty(N_TASKS, K, T, A), actions, lengths, conf, task,
+                  kl, 0.0, 0)
+    if mode == "raw_confidence":
+        np.testing.assert_allclose(s.reward, conf)
+    else:  # one pool entry = the local expert, so both reduce to the same similarity
+        np.testing.assert_allclose(s.reward, s.sim_local, rtol=1e-6)
+
+
+def test_env_success_only_in_oracle_mode(scorer):
+    actions, lengths, conf, task = _batch()
+    kl = jnp.zeros((len(conf), T))
+    success = jnp.array([1, 0, 1, 0, 0, 1], bool)
+    pool0 = ExpertPool.empty(N_TASKS, K, T, A)
+    _, s = scorer(ScoringConfig(mode="env_success"), pool0, actions, lengths, conf, task, kl, 0.0, 0, success)
+    np.testing.assert_allclose(s.reward, np.asarray(success, np.float32))
+    with pytest.raises(ValueError, match="must not be given env_success"):
+        scorer(ScoringConfig(), pool0, actions, lengths, conf, task, kl, 0.0, 0, success)
+
+
+def test_bad_config_names_field_and_choices():
+    with pytest.raises(ValueError, match=r"scoring.fusion must be one of \['minmax'"):
+        ScoringConfig(fusion="soft")
+    with pytest.raises(ValueError, match=r"scoring.similarity must be one of \['dtw', 'euclidean'\]"):
+        ScoringConfig(similarity="frechet")
+    assert dataclasses.replace(ScoringConfig(), mode="local_only").mode == "local_only"
+
+
+def test_vmapped_over_independent_runs():
+    actions, lengths, conf, task = _batch()
+    kl = jnp.zeros((len(conf), T))
+    pool = ExpertPool.empty(N_TASKS, K, T, A)
+    f = lambda c, p: score_rollouts(ScoringConfig(similarity="euclidean"), p, actions, lengths, c, task, task,  # noqa: E731
+                                    kl, 0.0, 0, n_groups=N_TASKS)
+    pools = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), pool)
+    _, s = jax.jit(jax.vmap(f))(jnp.stack([conf, -conf]), pools)
+    assert s.reward.shape == (2, len(conf))
+    assert not np.array_equal(np.asarray(s.expert_index[0]), np.asarray(s.expert_index[1]))
