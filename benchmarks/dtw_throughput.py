@@ -6,7 +6,8 @@ Usage (defaults = the shapes of docs/PERFORMANCE.md):
     python benchmarks/dtw_throughput.py --shapes 64x50x50 --repeats 3 --json out.json   # smoke size
 
 Timing: one warm-up call (compilation excluded and reported separately), then the median of --repeats
-runs, each a fresh call on the same device-resident inputs with ``block_until_ready``. Inputs are uniform
+runs, each a call with ``block_until_ready`` on the next of --input-sets device-resident input sets (so
+that no run finds its inputs in the cache). Inputs are uniform
 random in [0, 1]^7 (min-max-normalised actions live there), float32, every pair at full length. Peers run
 in float64 on the host: dtaidistance's C per-pair loop (one core), its OpenMP ``distance_matrix`` (all
 cores; it computes all pairs of a set of n series, so it is timed on n series with n(n-1)/2 >= pairs and
@@ -31,7 +32,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from t2vla_jax.dtw import dtw_distance  # noqa: E402
+from t2vla_jax.dtw import CPU_CHUNK, dtw_distance  # noqa: E402
 
 
 def _median_time(fn, repeats):
@@ -43,7 +44,9 @@ def _median_time(fn, repeats):
     return statistics.median(times)
 
 
-def bench_ours(a, b, unroll, repeats, batch_size=None):
+def bench_ours(a, b, unroll, repeats, batch_size=None, n_sets=4, seed=0):
+    """Times our DTW; each timed call reads a different one of ``n_sets`` input sets (set 0 is (a, b)),
+    so that repeated calls do not find their inputs already in the cache."""
     la = jnp.full((a.shape[0],), a.shape[1], jnp.int32)
     lb = jnp.full((b.shape[0],), b.shape[1], jnp.int32)
     per_pair = lambda x, y, lx, ly: dtw_distance(x, y, lx, ly, unroll=unroll)  # noqa: E731
@@ -51,11 +54,17 @@ def bench_ours(a, b, unroll, repeats, batch_size=None):
         fn = jax.jit(lambda *xs: jax.lax.map(lambda x: per_pair(*x), xs, batch_size=batch_size))
     else:
         fn = jax.jit(jax.vmap(per_pair))
-    a_d, b_d = jax.device_put(a), jax.device_put(b)
+    rng = np.random.default_rng(seed + 1)
+    sets = [(jax.device_put(a), jax.device_put(b))] + [
+        (jax.device_put(rng.random(a.shape, dtype=np.float32)), jax.device_put(rng.random(b.shape, dtype=np.float32)))
+        for _ in range(n_sets - 1)]
     t0 = time.perf_counter()
-    out = fn(a_d, b_d, la, lb).block_until_ready()
+    out = fn(*sets[0], la, lb).block_until_ready()
     compile_s = time.perf_counter() - t0
-    sec = _median_time(lambda: fn(a_d, b_d, la, lb).block_until_ready(), repeats)
+    for s in sets[1:]:
+        fn(*s, la, lb).block_until_ready()
+    calls = iter(range(10**9))
+    sec = _median_time(lambda: fn(*sets[next(calls) % n_sets], la, lb).block_until_ready(), repeats)
     return np.asarray(out, np.float64), sec, compile_s
 
 
@@ -109,8 +118,10 @@ def main(argv=None):
                    help="PAIRSxMxT (d is --dim)")
     p.add_argument("--dim", type=int, default=7)
     p.add_argument("--unroll", type=int, nargs="+", default=[2])
-    p.add_argument("--batch-size", type=int, default=0, help="chunk pairs with lax.map (0: one vmap)")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--batch-size", default="auto",
+                   help="pairs per lax.map chunk: an int, 0 for one vmap, or auto (32 on CPU, one vmap on GPU)")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--input-sets", type=int, default=4, help="rotate timed calls over this many inputs")
     p.add_argument("--no-peers", action="store_true", help="skip dtaidistance and tslearn")
     p.add_argument("--peer-pairs", type=int, default=768, help="pairs for the dtaidistance loop")
     p.add_argument("--tslearn-pairs", type=int, default=32)
@@ -124,16 +135,19 @@ def main(argv=None):
     rows = []
     for shape in args.shapes:
         n_pairs, m, t = (int(x) for x in shape.lower().split("x"))
+        chunk = args.batch_size
+        chunk = (CPU_CHUNK if dev.platform == "cpu" else 0) if chunk == "auto" else int(chunk)
         rng = np.random.default_rng(args.seed)
         a = rng.random((n_pairs, m, args.dim), dtype=np.float32)
         b = rng.random((n_pairs, t, args.dim), dtype=np.float32)
         cells = n_pairs * m * t
         check = None
         for unroll in args.unroll:
-            vals, sec, comp = bench_ours(a, b, unroll, args.repeats, args.batch_size or None)
+            vals, sec, comp = bench_ours(a, b, unroll, args.repeats, chunk or None, args.input_sets,
+                                         args.seed)
             check = vals if check is None else check
             rows.append(dict(shape=shape, impl=f"t2vla_jax wavefront (unroll={unroll}"
-                             + (f", chunks of {args.batch_size})" if args.batch_size else ")"),
+                             + (f", chunks of {chunk})" if chunk else ", one vmap)"),
                              device=dev.platform, cells_per_s=cells / sec, seconds=sec, compile_s=comp,
                              max_rel_err=_rel_err(vals, check)))
         if not args.no_peers:

@@ -164,7 +164,7 @@ def pairwise_similarity(
     *,
     metric: str = "dtw",
     unroll: int = 2,
-    batch_size: int | None = None,
+    batch_size: int | str | None = "auto",
 ) -> Array:
     """Similarity of each trajectory (N, T, d) to each reference (N, R, T', d) of its own -> (N, R).
 
@@ -185,12 +185,18 @@ def pairwise_similarity(
     return sims.reshape(n, r)
 
 
-def batched(fn, batch_size: int | None = None):
+CPU_CHUNK = 32
+
+
+def batched(fn, batch_size: int | str | None = "auto"):
     """``vmap(fn)`` over the leading axis, optionally in sequential chunks of ``batch_size`` pairs.
 
-    Chunking keeps a chunk's sequences in cache across all diagonals of the wavefront (on this 2-core CPU,
-    chunks of 32 pairs ran 1.2x faster than one 768-pair vmap); on a GPU one big vmap is better.
+    Chunking keeps a chunk's sequences in cache across all diagonals of the wavefront: on the 2-core
+    dev CPU, chunks of 32 pairs ran 1.3e8 cells/s against 6-10e7 for one vmap over 768-8192 pairs
+    (docs/PERFORMANCE.md). ``"auto"`` chunks by ``CPU_CHUNK`` on CPU and runs one vmap elsewhere.
     """
+    if batch_size == "auto":
+        batch_size = CPU_CHUNK if jax.default_backend() == "cpu" else None
     if batch_size is None:
         return jax.vmap(fn)
     return lambda *xs: lax.map(lambda x: fn(*x), xs, batch_size=batch_size)

@@ -39,7 +39,7 @@ class ScoringConfig:
     advantage_eps: float = 1e-6
     fusion_eps: float = 1e-6
     dtw_unroll: int = 2
-    dtw_batch_size: int | None = None
+    dtw_batch_size: int | str | None = "auto"  # pairs per sequential chunk (dtw.batched)
 
     def __post_init__(self):
         for field, value, allowed in (
