@@ -24,6 +24,7 @@ N_PHASES = 8
 CLEAR_Z = 0.13  # carrying height of the gripper origin
 FINGER_HALF_H = 0.035  # fingers reach this far below the gripper origin
 OPEN, CLOSE = -1.0, 1.0
+PUSH_GRIP = 0.45  # fingers ~12 mm open each
 
 
 @struct.dataclass
@@ -61,17 +62,19 @@ class _Phases(struct.PyTreeNode):
     min_t: jax.Array  # (N_PHASES,) minimum dwell (steps)
     max_t: jax.Array  # (N_PHASES,) timeout (steps)
     extra: jax.Array  # (N_PHASES,) bool, a skill-specific condition that also ends the phase
+    pace: jax.Array  # (N_PHASES,) speed multiplier
     n: jax.Array  # number of phases of this skill
 
 
-def _phases(targets, grips, tols, min_t, max_t, extra=None) -> _Phases:
+def _phases(targets, grips, tols, min_t, max_t, extra=None, pace=None) -> _Phases:
     n = len(targets)
     pad = N_PHASES - n
     t = jnp.stack([jnp.asarray(x, jnp.float32) for x in targets] + [targets[-1]] * pad)
     f = lambda xs, fill: jnp.asarray(list(xs) + [fill] * pad, jnp.float32)  # noqa: E731
     ex = jnp.zeros((N_PHASES,), bool) if extra is None else jnp.asarray(list(extra) + [False] * pad)
+    pace = f([1.0] * n if pace is None else pace, 1.0)
     return _Phases(target=t, grip=f(grips, OPEN), tol=f(tols, 1.0), min_t=f(min_t, 0), max_t=f(max_t, 1),
-                   extra=ex, n=jnp.int32(n))
+                   extra=ex, pace=pace, n=jnp.int32(n))
 
 
 def _skill_phases(env: ManipulationEnv, data, task_id, es: ExpertState, ee):
@@ -100,15 +103,17 @@ def _skill_phases(env: ManipulationEnv, data, task_id, es: ExpertState, ee):
                                      pb[2] + hb[2] + ha[2] + 0.005)
     carry_z = jnp.maximum(CLEAR_Z, place_z + 0.04)
     pick = _phases(
-        [jnp.append(pa[:2], grasp_z + 0.07), jnp.append(pa[:2], grasp_z), jnp.append(pa[:2], grasp_z),
+        [jnp.append(pa[:2], jnp.maximum(grasp_z + 0.07, carry_z)), jnp.append(pa[:2], grasp_z),
+         jnp.append(pa[:2], grasp_z),
          up(carry_z), jnp.append(dest_xy, carry_z), jnp.append(dest_xy, place_z),
          jnp.append(dest_xy, place_z), up(carry_z)],
         [OPEN, OPEN, CLOSE, CLOSE, CLOSE, CLOSE, OPEN, OPEN],
         [0.008, 0.005, inf, 0.02, 0.01, 0.006, inf, 0.02],
         [0, 0, 5 + dw, 0, 0, 0, 4 + dw, 0],
-        [60, 30, 12, 40, 70, 30, 10, 30],
+        [60, 30, 12, 40, 70, 16, 10, 30],
     )
-    # push A to the target xy `param`: behind it, down, through, up
+    # push A to the target xy `param`: behind it, down, through, up. The fingers are half open, so the
+    # object is pushed at two points (a 4.4 cm pad), and the push itself is slow; both keep it straight.
     d = param - pa[:2]
     u = d / jnp.maximum(jnp.linalg.norm(d), 1e-6)
     reach = jnp.max(ha[:2]) + 0.03
@@ -117,10 +122,11 @@ def _skill_phases(env: ManipulationEnv, data, task_id, es: ExpertState, ee):
     push = _phases(
         [jnp.append(pa[:2] - u * reach, CLEAR_Z * 0.6), jnp.append(pa[:2] - u * reach, push_z),
          jnp.append(end_xy, push_z), up(CLEAR_Z)],
-        [CLOSE, CLOSE, CLOSE, CLOSE],
+        [PUSH_GRIP] * 4,
         [0.008, 0.006, 0.008, 0.02],
         [0, 0, 0, 0],
         [60, 30, 90, 30],
+        pace=[1.0, 1.0, 0.6, 1.0],
     )
     # open the drawer A: over the handle, down, close, pull, release, up
     handle = pa + jnp.array([0.0, -ha[1] - 0.025, ha[2]])
@@ -180,7 +186,7 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
     )
     # Proportional control, saturated, scaled by the episode's pace, with a little noise.
     k1, k2 = jax.random.split(rng)
-    move = jnp.clip(err / POS_SCALE, -1.0, 1.0) * es.speed
+    move = jnp.clip(err / POS_SCALE, -1.0, 1.0) * es.speed * ph.pace[p]
     move = move + 0.03 * jax.random.normal(k1, (3,)) * (jnp.linalg.norm(err) > 0.01)
     turn = jnp.clip(yaw_err / YAW_SCALE, -1.0, 1.0) * es.speed
     action = jnp.concatenate([move, jnp.zeros(2), turn[None], grip[None]])
@@ -191,7 +197,8 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
 
 
 def rollout_expert(env: ManipulationEnv, rng: jax.Array, task_id, init_index, n_steps: int, observe: bool = False):
-    """Run the expert for ``n_steps`` from a reset; returns (final state, per-step actions, success, proprio).
+    """Run the expert for ``n_steps`` from a reset; returns (final state, trajectory dict of per-step
+    ``action``, ``success``, ``qpos``, ``proprio`` and, with ``observe``, ``image``).
 
     Jittable (``n_steps`` static) and vmappable over ``rng``, ``task_id``, ``init_index``.
     """
@@ -203,8 +210,8 @@ def rollout_expert(env: ManipulationEnv, rng: jax.Array, task_id, init_index, n_
         state, es = carry
         action, es = expert_action(env, state, es, key)
         state = env.step(state, action, observe=observe)
-        out = {"action": action, "success": state.info["success"], "proprio": state.obs["proprio"]
-               if observe else env.proprio(state.pipeline_state)}
+        out = {"action": action, "success": state.info["success"], "qpos": state.pipeline_state.qpos,
+               "proprio": state.obs["proprio"] if observe else env.proprio(state.pipeline_state)}
         if observe and env.camera_enabled:
             out["image"] = state.obs["image"]
         return (state, es), out

@@ -31,7 +31,7 @@ MAX_GEOM_PAIRS, MAX_CONTACT_POINTS = 24, 48
 CONTROL_DT = 0.05  # 20 Hz
 PHYSICS_DT = 0.01
 SUBSTEPS = round(CONTROL_DT / PHYSICS_DT)
-FINGER_OPEN = 0.06  # per-finger opening (m)
+FINGER_OPEN = 0.035  # per-finger opening (m): fingers 8 cm apart, 7 cm between their inner faces
 EE_HOME = (0.0, -0.15, 0.25)
 
 

@@ -10,11 +10,12 @@ objects:
   - {name: basket, kind: basket, color: brown, size: [0.055, 0.055, 0.03], pos: [0.2, 0.12]}
   - {name: drawer, kind: drawer, color: brown, size: [0.06, 0.05, 0.025], pos: [-0.2, 0.2]}
   - {name: button, kind: button, color: red, size: [0.02, 0.02, 0.008], pos: [0.22, -0.1]}
+# Regions keep open fingers (4.5 cm either side of a grasped object) clear of the other objects.
 regions:  # initial placement of every movable object: x, y ranges (centre) and yaw range
-  plate: {x: [-0.02, 0.02], y: [0.13, 0.15], yaw: [0, 0]}
-  red_cube: {x: [-0.08, -0.03], y: [-0.11, -0.05], yaw: [-0.4, 0.4]}
-  green_cube: {x: [0.03, 0.08], y: [-0.11, -0.05], yaw: [-0.4, 0.4]}
-  blue_block: {x: [-0.03, 0.03], y: [0.0, 0.03], yaw: [-0.2, 0.2]}
+  plate: {x: [-0.02, 0.02], y: [0.15, 0.17], yaw: [0, 0]}
+  red_cube: {x: [-0.08, -0.03], y: [-0.12, -0.06], yaw: [-0.4, 0.4]}
+  green_cube: {x: [0.03, 0.08], y: [-0.12, -0.06], yaw: [-0.4, 0.4]}
+  blue_block: {x: [-0.03, 0.03], y: [0.015, 0.03], yaw: [-0.2, 0.2]}
 horizon: 160
 tasks:
   - {name: red_cube_on_plate, instruction: put the red cube on the plate,

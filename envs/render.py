@@ -1,0 +1,49 @@
+"""Looking at rollouts: re-render recorded joint trajectories with the ray camera at any resolution and
+write them as a GIF grid (PIL; no OpenGL needed)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+
+def render_qpos(env, qpos: jax.Array, size: int = 96) -> np.ndarray:
+    """Frames (T, B, size, size, 3) uint8 of recorded joint positions ``qpos`` (T, B, nq)."""
+    base = mjx.make_data(env.sys)
+
+    def one(q):
+        data = mjx.kinematics(env.sys, base.replace(qpos=q))
+        return env.render(data, size=size)
+
+    return np.asarray(jax.jit(jax.vmap(jax.vmap(one)))(jnp.asarray(qpos)))
+
+
+def grid_frames(frames: np.ndarray, cols: int | None = None, pad: int = 2,
+                labels: np.ndarray | None = None) -> np.ndarray:
+    """(T, B, H, W, 3) -> (T, H', W', 3): the B videos tiled in a grid; ``labels`` (T, B) bool draws a
+    green (True) or red (False) border, e.g. success."""
+    t, b, h, w, _ = frames.shape
+    cols = cols or int(np.ceil(np.sqrt(b)))
+    rows = int(np.ceil(b / cols))
+    out = np.zeros((t, rows * (h + 2 * pad), cols * (w + 2 * pad), 3), np.uint8)
+    for i in range(b):
+        r, c = divmod(i, cols)
+        y, x = r * (h + 2 * pad), c * (w + 2 * pad)
+        if labels is not None:
+            colour = np.where(labels[:, i, None], [40, 200, 60], [200, 50, 40]).astype(np.uint8)
+            out[:, y:y + h + 2 * pad, x:x + w + 2 * pad] = colour[:, None, None]
+        out[:, y + pad:y + pad + h, x + pad:x + pad + w] = frames[:, i]
+    return out
+
+
+def save_gif(frames: np.ndarray, path: str, fps: int = 20, scale: int = 1) -> str:
+    """Write (T, H, W, 3) uint8 frames as an animated GIF."""
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+    if scale > 1:
+        images = [im.resize((im.width * scale, im.height * scale), Image.NEAREST) for im in images]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path

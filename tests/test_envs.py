@@ -1,0 +1,168 @@
+"""MJX suites. Compiling an MJX step takes ~10-40 s on this CPU, so one goal-suite env and its jitted
+functions are shared by the module, and every suite's expert check is a single vmapped rollout."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import tokenizer
+from envs.env import make_suite
+from envs.expert import rollout_expert
+from envs.predicates import pred_at, pred_in, pred_lifted, pred_on, pred_opened, pred_pressed
+from envs.tasks import SUITES, load_suite
+
+IMG = 16
+
+
+@pytest.fixture(scope="module")
+def goal():
+    env, tasks = make_suite("goal", image_size=IMG)
+    reset = jax.jit(jax.vmap(env.reset_to))
+    step = jax.jit(jax.vmap(env.step))
+    return env, tasks, reset, step
+
+
+def test_every_suite_has_ten_tasks_and_tokenizes():
+    names = set()
+    for s in SUITES:
+        suite = load_suite(s)
+        assert len(suite.tasks) == 10, s
+        for t in suite.tasks:
+            ids = tokenizer.encode(t.instruction)
+            assert ids.dtype == np.int32 and ids.shape == (tokenizer.MAX_TOKENS,)
+            assert tokenizer.decode(ids) == t.instruction
+            assert tokenizer.UNK not in ids
+            names.add((s, t.name))
+    assert len(names) == 40
+
+
+def test_bad_names_raise_clear_errors():
+    with pytest.raises(ValueError, match=r"unknown suite 'libero'; valid suites are \['spatial', 'object', 'goal', 'long'\]"):
+        make_suite("libero")
+    with pytest.raises(ValueError, match=r"unknown task\(s\) \['fly'\] in suite 'goal'; valid tasks are \['red_cube_on_plate'"):
+        make_suite("goal", tasks=["fly"])
+    with pytest.raises(ValueError, match="image_size must be an int"):
+        make_suite("goal", image_size=3)
+
+
+def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
+    env, tasks, reset, step = goal
+    n = 4
+    s = reset(jax.random.split(jax.random.PRNGKey(0), n), jnp.arange(n), jnp.arange(n))
+    assert s.obs["image"].shape == (n, IMG, IMG, 3) and s.obs["image"].dtype == jnp.uint8
+    assert s.obs["proprio"].shape == (n, 6) and s.obs["proprio"].dtype == jnp.float32
+    assert s.obs["instruction"].shape == (n, tokenizer.MAX_TOKENS) and s.obs["instruction"].dtype == jnp.int32
+    assert env.observation_size["image"] == (IMG, IMG, 3) and env.action_size == 7
+    s2 = step(s, jnp.zeros((n, 7)))
+    assert jax.tree_util.tree_map(lambda a, b: a.shape == b.shape and a.dtype == b.dtype, s.obs, s2.obs)
+    assert s2.info["step"].tolist() == [1] * n
+    assert not bool(s2.done.any())
+    assert not bool(s2.metrics["success"].any())  # nothing is solved at the start
+    # The image shows the scene: several distinct colours, including the red cube's.
+    img = np.asarray(s.obs["image"][0]).reshape(-1, 3)
+    assert len(np.unique(img, axis=0)) > 8
+
+
+def test_out_of_bounds_actions_are_clipped(goal):
+    env, tasks, reset, step = goal
+    s = reset(jax.random.split(jax.random.PRNGKey(1), 2), jnp.zeros(2, jnp.int32), jnp.array([-1, -1]))
+    big = step(s, jnp.array([[9.0, -9.0, 9.0, 5.0, 5.0, 9.0, 9.0]] * 2))
+    unit = step(s, jnp.array([[1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0]] * 2))
+    np.testing.assert_array_equal(big.pipeline_state.qpos, unit.pipeline_state.qpos)
+
+
+def test_eval_initial_states_are_fixed_and_sampled_ones_vary(goal):
+    env, tasks, reset, step = goal
+    keys = jax.random.split(jax.random.PRNGKey(2), 3)
+    a = reset(keys, jnp.array([0, 0, 0]), jnp.array([7, 7, -1]))
+    b = reset(jax.random.split(jax.random.PRNGKey(3), 3), jnp.array([0, 0, 0]), jnp.array([7, 7, -1]))
+    q_a, q_b = np.asarray(a.pipeline_state.qpos), np.asarray(b.pipeline_state.qpos)
+    np.testing.assert_array_equal(q_a[0], q_b[0])  # init index 7: independent of the key
+    np.testing.assert_array_equal(q_a[0], q_a[1])
+    assert not np.array_equal(q_a[2], q_b[2])  # sampled: depends on the key
+    assert int(a.info["init_index"][0]) == 7 and int(a.info["init_index"][2]) == -1
+
+
+def test_predicates_on_hand_set_states():
+    half_cube = jnp.array([0.02, 0.02, 0.02])
+    half_plate = jnp.array([0.06, 0.06, 0.005])
+    plate = jnp.array([0.0, 0.1, 0.005])
+    assert pred_on(jnp.array([0.01, 0.11, 0.031]), plate, 0.0, half_cube, half_plate)
+    assert not pred_on(jnp.array([0.01, 0.11, 0.08]), plate, 0.0, half_cube, half_plate)  # held above
+    assert not pred_on(jnp.array([0.10, 0.11, 0.031]), plate, 0.0, half_cube, half_plate)  # beside
+    # A plate turned by 45 degrees: a corner point beyond the axis-aligned edge is still over it.
+    assert pred_on(jnp.array([0.07, 0.1, 0.031]), plate, jnp.pi / 4, half_cube, half_plate)
+    basket, inner = jnp.array([0.2, 0.1, 0.0]), jnp.array([0.055, 0.055, 0.03])
+    assert pred_in(jnp.array([0.21, 0.09, 0.02]), basket, 0.0, inner, 0.0)
+    assert not pred_in(jnp.array([0.21, 0.09, 0.09]), basket, 0.0, inner, 0.0)  # above the rim
+    assert not pred_in(jnp.array([0.30, 0.09, 0.02]), basket, 0.0, inner, 0.0)
+    assert pred_lifted(jnp.array([0.0, 0.0, 0.1]), half_cube, 0.05)
+    assert not pred_lifted(jnp.array([0.0, 0.0, 0.02]), half_cube, 0.05)
+    assert pred_opened(jnp.float32(0.07), 0.05) and not pred_opened(jnp.float32(0.01), 0.05)
+    assert pred_pressed(jnp.float32(-0.012)) and not pred_pressed(jnp.float32(-0.002))
+    region = jnp.array([-0.3, -0.12, -0.06, 0.09])
+    assert pred_at(jnp.array([-0.2, 0.0, 0.02]), half_cube, region)
+    assert not pred_at(jnp.array([0.0, 0.0, 0.02]), half_cube, region)
+
+
+def test_success_of_a_real_state_set_by_hand(goal):
+    env, tasks, reset, step = goal
+    s = reset(jax.random.split(jax.random.PRNGKey(4), 1), jnp.array([0]), jnp.array([0]))
+    data = jax.tree_util.tree_map(lambda x: x[0], s.pipeline_state)
+    plate = env.entity_names.index("plate")
+    pos, *_ = env.entity_state(data)
+    # Put the red cube's free joint on top of the plate: task 0 (red cube on plate) becomes true.
+    qadr = env._free_qadr[[o.name for o in env.suite.movables].index("red_cube")]
+    qpos = data.qpos.at[qadr:qadr + 3].set(pos[plate] + jnp.array([0.0, 0.0, 0.005 + 0.02 + 0.001]))
+    from mujoco import mjx
+    moved = mjx.kinematics(env.sys, data.replace(qpos=qpos))
+    assert bool(env.success(moved, 0)) and not bool(env.success(data, 0))
+    assert not bool(env.success(moved, 1))  # another task's predicate stays false
+
+
+@pytest.fixture(scope="module")
+def goal_expert_rollouts():
+    """64 expert episodes of the goal suite in one vmapped MJX rollout (also the deadlock check)."""
+    env, tasks = make_suite("goal", camera_enabled=False)
+    n = 64
+    task_id = jnp.arange(n) % env.n_tasks
+    init = jnp.arange(n) // env.n_tasks
+    f = jax.jit(jax.vmap(lambda k, t, i: rollout_expert(env, k, t, i, int(tasks.horizon.max()))))
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    _, traj = f(keys, task_id, init)
+    return env, f, keys, task_id, init, jax.device_get(traj)
+
+
+def test_goal_expert_succeeds_at_batch_64(goal_expert_rollouts):
+    env, _, _, task_id, _, traj = goal_expert_rollouts
+    ever = traj["success"].any(axis=1)
+    for t in range(env.n_tasks):
+        rate = ever[np.asarray(task_id) == t].mean()
+        assert rate >= 0.8, f"{env.suite.tasks[t].name}: expert success {rate:.2f}"
+    assert ever.mean() >= 0.95
+    # Demonstrations end with the robot stopped: the last 10 steps move the gripper by < 1 mm each.
+    ee = traj["proprio"][:, -11:, :3]
+    assert np.abs(np.diff(ee, axis=1)).max() < 1e-3
+
+
+def test_same_seed_same_episode(goal_expert_rollouts):
+    env, f, keys, task_id, init, traj = goal_expert_rollouts
+    _, again = f(keys, task_id, init)
+    np.testing.assert_array_equal(np.asarray(again["qpos"]), traj["qpos"])
+    # Demonstrations differ in pace and path: two episodes of the same task and init state differ.
+    _, other = f(jax.random.split(jax.random.PRNGKey(9), keys.shape[0]), task_id, init)
+    assert not np.allclose(np.asarray(other["action"]), traj["action"])
+
+
+@pytest.mark.parametrize("suite", ["spatial", "object", "long"])
+def test_expert_succeeds_on_every_task_sample(suite):
+    env, tasks = make_suite(suite, camera_enabled=False)
+    n = 2 * env.n_tasks
+    task_id = jnp.arange(n) % env.n_tasks
+    init = jnp.arange(n) // env.n_tasks
+    f = jax.jit(jax.vmap(lambda k, t, i: rollout_expert(env, k, t, i, int(tasks.horizon.max()))))
+    _, traj = f(jax.random.split(jax.random.PRNGKey(0), n), task_id, init)
+    ever = np.asarray(traj["success"]).any(axis=1)
+    failed = [env.suite.tasks[int(t)].name for t, ok in zip(task_id, ever) if not ok]
+    assert len(failed) <= 1, f"expert failed on {failed}"
