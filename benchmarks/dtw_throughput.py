@@ -32,7 +32,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from t2vla_jax.dtw import CPU_CHUNK, dtw_distance  # noqa: E402
+from t2vla_jax.dtw import auto_chunk, dtw_distance, resolve_unroll  # noqa: E402
 
 
 def _median_time(fn, repeats):
@@ -117,9 +117,9 @@ def main(argv=None):
     p.add_argument("--shapes", nargs="+", default=["768x200x200", "768x500x500", "8192x200x200"],
                    help="PAIRSxMxT (d is --dim)")
     p.add_argument("--dim", type=int, default=7)
-    p.add_argument("--unroll", type=int, nargs="+", default=[2])
+    p.add_argument("--unroll", nargs="+", default=["auto"], help="scan unroll factors, or auto (2 CPU, 32 GPU)")
     p.add_argument("--batch-size", default="auto",
-                   help="pairs per lax.map chunk: an int, 0 for one vmap, or auto (32 on CPU, one vmap on GPU)")
+                   help="pairs per lax.map chunk: an int, 0 for one vmap, or auto (dtw.auto_chunk)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--input-sets", type=int, default=4, help="rotate timed calls over this many inputs")
     p.add_argument("--no-peers", action="store_true", help="skip dtaidistance and tslearn")
@@ -136,13 +136,13 @@ def main(argv=None):
     for shape in args.shapes:
         n_pairs, m, t = (int(x) for x in shape.lower().split("x"))
         chunk = args.batch_size
-        chunk = (CPU_CHUNK if dev.platform == "cpu" else 0) if chunk == "auto" else int(chunk)
+        chunk = (auto_chunk(max(m, t)) or 0) if chunk == "auto" else int(chunk)
         rng = np.random.default_rng(args.seed)
         a = rng.random((n_pairs, m, args.dim), dtype=np.float32)
         b = rng.random((n_pairs, t, args.dim), dtype=np.float32)
         cells = n_pairs * m * t
         check = None
-        for unroll in args.unroll:
+        for unroll in (resolve_unroll(u) for u in args.unroll):
             vals, sec, comp = bench_ours(a, b, unroll, args.repeats, chunk or None, args.input_sets,
                                          args.seed)
             check = vals if check is None else check

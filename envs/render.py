@@ -47,3 +47,35 @@ def save_gif(frames: np.ndarray, path: str, fps: int = 20, scale: int = 1) -> st
         images = [im.resize((im.width * scale, im.height * scale), Image.NEAREST) for im in images]
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return path
+
+
+def main(argv=None):
+    """``python -m envs.render --suite goal --out docs/figures/goal_expert.gif``: one expert episode of
+    every task of a suite, tiled, re-rendered at --size, every --stride-th control step."""
+    import argparse
+
+    import t2vla_jax  # noqa: F401  (JAX set-up first)
+    from envs.env import make_suite
+    from envs.expert import rollout_expert
+
+    p = argparse.ArgumentParser(description=main.__doc__)
+    p.add_argument("--suite", default="goal")
+    p.add_argument("--out", required=True)
+    p.add_argument("--size", type=int, default=64)
+    p.add_argument("--stride", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    env, tasks = make_suite(args.suite, camera_enabled=False)
+    n = env.n_tasks
+    horizon = int(tasks.horizon.max())
+    run = jax.jit(jax.vmap(lambda k, t: rollout_expert(env, k, t, 0, horizon)[1]))
+    traj = run(jax.random.split(jax.random.PRNGKey(args.seed), n), jnp.arange(n))
+    qpos = jnp.swapaxes(traj["qpos"][:, :: args.stride], 0, 1)  # (T, B, nq)
+    success = np.cumsum(np.asarray(traj["success"][:, :: args.stride]).T, axis=0) > 0
+    frames = grid_frames(render_qpos(env, qpos, args.size), cols=5, labels=success)
+    save_gif(frames, args.out, fps=20 // args.stride * 2)
+    print(f"wrote {args.out}: {frames.shape[0]} frames of {frames.shape[2]}x{frames.shape[1]}")
+
+
+if __name__ == "__main__":
+    main()

@@ -65,14 +65,25 @@ def _wavefront(a: Array, b: Array, len_a: Array, len_b: Array, unroll: int) -> A
     return jnp.where((len_a > 0) & (len_b > 0), result, inf)
 
 
-def dtw_distance(a: Array, b: Array, len_a: Array, len_b: Array, *, unroll: int = 2) -> Array:
+GPU_UNROLL, CPU_UNROLL = 32, 2
+
+
+def resolve_unroll(unroll: int | str) -> int:
+    """``"auto"``: the measured best scan unroll of the current backend (docs/PERFORMANCE.md): 32 on a
+    GPU (H100: 2.4e10 cells/s against 7.6e9 at 1), 2 on CPU."""
+    if unroll == "auto":
+        return CPU_UNROLL if jax.default_backend() == "cpu" else GPU_UNROLL
+    return int(unroll)
+
+
+def dtw_distance(a: Array, b: Array, len_a: Array, len_b: Array, *, unroll: int | str = "auto") -> Array:
     """Exact DTW cost d_{M,T} of Eq. 8 with Euclidean local cost ``||a_i - b_j||_2``.
 
     Args:
       a: (M, d) padded sequence; only the first ``len_a`` steps are used.
       b: (T, d) padded sequence; only the first ``len_b`` steps are used.
       len_a, len_b: valid lengths (int scalars, may be traced).
-      unroll: ``lax.scan`` unroll factor (a speed knob; the result does not depend on it).
+      unroll: ``lax.scan`` unroll factor, or ``"auto"`` (a speed knob; the result does not depend on it).
 
     Returns:
       The cumulative cost (not squared, no final square root); ``inf`` if either length is 0.
@@ -81,6 +92,7 @@ def dtw_distance(a: Array, b: Array, len_a: Array, len_b: Array, *, unroll: int 
         raise ValueError(f"dtw_distance expects a (M, d) and b (T, d) with equal d, got {a.shape}, {b.shape}")
     len_a = jnp.asarray(len_a, jnp.int32)
     len_b = jnp.asarray(len_b, jnp.int32)
+    unroll = resolve_unroll(unroll)
     # DTW with a symmetric local cost is symmetric, so run the diagonal along the shorter padded side:
     # the scan then computes (M + T - 1) * min(M, T) cells.
     if a.shape[0] <= b.shape[0]:
@@ -88,7 +100,7 @@ def dtw_distance(a: Array, b: Array, len_a: Array, len_b: Array, *, unroll: int 
     return _wavefront(b, a, len_b, len_a, unroll)
 
 
-def dtw_similarity(a: Array, b: Array, len_a: Array, len_b: Array, *, unroll: int = 2) -> Array:
+def dtw_similarity(a: Array, b: Array, len_a: Array, len_b: Array, *, unroll: int | str = "auto") -> Array:
     """Eq. 9: ``1 / (1 + D_DTW / max(len_a, len_b))``, in (0, 1]; 0 if either sequence is empty."""
     dist = dtw_distance(a, b, len_a, len_b, unroll=unroll)
     return _similarity_from_distance(dist, len_a, len_b)
@@ -163,7 +175,7 @@ def pairwise_similarity(
     ref_lengths: Array,
     *,
     metric: str = "dtw",
-    unroll: int = 2,
+    unroll: int | str = "auto",
     batch_size: int | str | None = "auto",
 ) -> Array:
     """Similarity of each trajectory (N, T, d) to each reference (N, R, T', d) of its own -> (N, R).
@@ -185,18 +197,23 @@ def pairwise_similarity(
     return sims.reshape(n, r)
 
 
-CPU_CHUNK = 32
+def auto_chunk(seq_len: int) -> int | None:
+    """Pairs per sequential chunk on CPU: small enough that a chunk's sequences stay in cache across all
+    diagonals (measured on the 2-core dev CPU: 32 pairs for 200 steps, 16 for 500; one vmap over
+    768-8192 pairs ran 4-8e7 cells/s, chunks 1.2-1.3e8). ``None`` (one vmap) on GPU."""
+    if jax.default_backend() != "cpu":
+        return None
+    return 32 if seq_len <= 256 else 16
 
 
 def batched(fn, batch_size: int | str | None = "auto"):
-    """``vmap(fn)`` over the leading axis, optionally in sequential chunks of ``batch_size`` pairs.
+    """``vmap(fn)`` over the leading axis of (a, b, len_a, len_b), optionally in sequential chunks of
+    ``batch_size`` pairs (``"auto"``: ``auto_chunk`` of the padded sequence length)."""
 
-    Chunking keeps a chunk's sequences in cache across all diagonals of the wavefront: on the 2-core
-    dev CPU, chunks of 32 pairs ran 1.3e8 cells/s against 6-10e7 for one vmap over 768-8192 pairs
-    (docs/PERFORMANCE.md). ``"auto"`` chunks by ``CPU_CHUNK`` on CPU and runs one vmap elsewhere.
-    """
-    if batch_size == "auto":
-        batch_size = CPU_CHUNK if jax.default_backend() == "cpu" else None
-    if batch_size is None:
-        return jax.vmap(fn)
-    return lambda *xs: lax.map(lambda x: fn(*x), xs, batch_size=batch_size)
+    def run(*xs):
+        size = auto_chunk(max(xs[0].shape[1], xs[1].shape[1])) if batch_size == "auto" else batch_size
+        if size is None:
+            return jax.vmap(fn)(*xs)
+        return lax.map(lambda x: fn(*x), xs, batch_size=size)
+
+    return run

@@ -38,7 +38,7 @@ class ScoringConfig:
     per_batch_advantage: bool = False  # Eq. 13 over the whole batch instead of per group
     advantage_eps: float = 1e-6
     fusion_eps: float = 1e-6
-    dtw_unroll: int = 2
+    dtw_unroll: int | str = "auto"  # lax.scan unroll of the wavefront (dtw.resolve_unroll)
     dtw_batch_size: int | str | None = "auto"  # pairs per sequential chunk (dtw.batched)
 
     def __post_init__(self):

@@ -11,7 +11,9 @@ from reference import dtw_reference
 from t2vla_jax.dtw import (
     dtw_distance,
     dtw_similarity,
+    euclidean_distance,
     euclidean_similarity,
+    minmax_bounds,
     minmax_normalize,
     pairwise_similarity,
 )
@@ -164,6 +166,11 @@ def test_jit_and_vmap_of_every_function():
     np.testing.assert_allclose(sims, 1 / (1 + dist / np.maximum(la, lb)), rtol=1e-6)
     eu = jax.jit(jax.vmap(euclidean_similarity))(xs, ys, la, lb)
     assert eu.shape == (n,) and np.all((eu > 0) & (eu <= 1))
+    eu_d = jax.jit(jax.vmap(euclidean_distance))(xs, ys, la, lb)
+    np.testing.assert_allclose(eu, 1 / (1 + eu_d / np.maximum(la, lb)), rtol=1e-6)
+    lo, hi = jax.jit(jax.vmap(minmax_bounds))(xs[:, None], la[:, None])
+    np.testing.assert_allclose(lo[1], np.asarray(xs[1, :3]).min(0), rtol=1e-6)
+    np.testing.assert_allclose(hi[1], np.asarray(xs[1, :3]).max(0), rtol=1e-6)
     norm = jax.jit(jax.vmap(minmax_normalize))(xs[:, None], la[:, None])
     np.testing.assert_allclose(norm[2, 0, 0], 0.0)  # single valid step: every dimension constant
     refs = jnp.stack([ys, xs], axis=1)  # (n, 2, m, d)

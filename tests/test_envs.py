@@ -166,3 +166,17 @@ def test_expert_succeeds_on_every_task_sample(suite):
     ever = np.asarray(traj["success"]).any(axis=1)
     failed = [env.suite.tasks[int(t)].name for t, ok in zip(task_id, ever) if not ok]
     assert len(failed) <= 1, f"expert failed on {failed}"
+
+
+def test_works_with_brax_training_wrappers(goal):
+    from brax.envs.wrappers.training import wrap
+
+    env = goal[0]
+    wrapped = wrap(env, episode_length=3, action_repeat=1)  # Vmap + Episode + AutoReset
+    s = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    step = jax.jit(wrapped.step)
+    for _ in range(3):
+        s = step(s, jnp.zeros((2, 7)))
+    assert s.obs["image"].shape == (2, IMG, IMG, 3)
+    assert s.done.tolist() == [1.0, 1.0]  # the episode wrapper's horizon
+    assert "success" in s.metrics
