@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs import scene
 from envs.env import POS_SCALE, YAW_SCALE, ManipulationEnv
 from envs.tasks import SKILLS
 
@@ -167,7 +166,7 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
     n_steps = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
     active = es.step_idx < n_steps
     ee, ee_yaw, _ = env.ee_pose(data)
-    skill, ph, yaw_now_goal = _skill_phases(env, data, task_id, es, ee)
+    _, ph, yaw_now_goal = _skill_phases(env, data, task_id, es, ee)
     yaw_goal = jnp.where((es.phase == 0) & (es.timer == 0), yaw_now_goal, es.yaw_goal)
     p = jnp.minimum(es.phase, N_PHASES - 1)
     target, grip = ph.target[p], ph.grip[p]
@@ -185,14 +184,13 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
         yaw_goal=yaw_goal,
     )
     # Proportional control, saturated, scaled by the episode's pace, with a little noise.
-    k1, k2 = jax.random.split(rng)
+    noise_key, _ = jax.random.split(rng)  # (kept so the measured expert table stays reproducible)
     move = jnp.clip(err / POS_SCALE, -1.0, 1.0) * es.speed * ph.pace[p]
-    move = move + 0.03 * jax.random.normal(k1, (3,)) * (jnp.linalg.norm(err) > 0.01)
+    move = move + 0.03 * jax.random.normal(noise_key, (3,)) * (jnp.linalg.norm(err) > 0.01)
     turn = jnp.clip(yaw_err / YAW_SCALE, -1.0, 1.0) * es.speed
     action = jnp.concatenate([move, jnp.zeros(2), turn[None], grip[None]])
     hold = jnp.array([0, 0, 0, 0, 0, 0, OPEN], jnp.float32)
     action = jnp.where(active, action, hold)
-    del k2, skill
     return jnp.clip(action, -1.0, 1.0), new
 
 
@@ -220,4 +218,4 @@ def rollout_expert(env: ManipulationEnv, rng: jax.Array, task_id, init_index, n_
     return state, traj
 
 
-__all__ = ["ExpertState", "init_expert", "expert_action", "rollout_expert", "scene"]
+__all__ = ["ExpertState", "init_expert", "expert_action", "rollout_expert"]

@@ -59,9 +59,14 @@ def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
     assert s2.info["step"].tolist() == [1] * n
     assert not bool(s2.done.any())
     assert not bool(s2.metrics["success"].any())  # nothing is solved at the start
-    # The image shows the scene: several distinct colours, including the red cube's.
+    # The image shows the scene: many distinct colours.
     img = np.asarray(s.obs["image"][0]).reshape(-1, 3)
     assert len(np.unique(img, axis=0)) > 8
+    # The optional wrist camera looks down at the table from the gripper, at any resolution.
+    data0 = jax.tree_util.tree_map(lambda x: x[0], s.pipeline_state)
+    wrist = jax.jit(lambda d: env.render(d, size=12, wrist=True))(data0)
+    assert wrist.shape == (12, 12, 3) and wrist.dtype == jnp.uint8
+    assert not np.array_equal(np.asarray(wrist), np.asarray(jax.jit(lambda d: env.render(d, size=12))(data0)))
 
 
 def test_out_of_bounds_actions_are_clipped(goal):
