@@ -1,0 +1,72 @@
+"""The shared VLA backbone: image, instruction and proprio encoders fused by a transformer whose
+learned query tokens become the action head's features (one per action token or per chunk)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+SIZES = {
+    # width, transformer layers, heads, conv channels
+    "tiny": dict(width=32, layers=1, heads=2, channels=(8, 16)),
+    "base": dict(width=256, layers=6, heads=8, channels=(32, 64, 128)),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class BackboneConfig:
+    size: str = "tiny"
+    vocab_size: int = 64
+    n_queries: int = 56
+
+    def __post_init__(self):
+        if self.size not in SIZES:
+            raise ValueError(f"policy.size must be one of {list(SIZES)}, got {self.size!r}")
+
+    @property
+    def dims(self) -> dict:
+        return SIZES[self.size]
+
+
+class Block(nn.Module):
+    width: int
+    heads: int
+
+    @nn.compact
+    def __call__(self, x, mask):
+        h = nn.LayerNorm()(x)
+        h = nn.MultiHeadDotProductAttention(num_heads=self.heads)(h, h, mask=mask)
+        x = x + h
+        h = nn.LayerNorm()(x)
+        h = nn.Dense(4 * self.width)(h)
+        return x + nn.Dense(self.width)(nn.gelu(h))
+
+
+class Backbone(nn.Module):
+    cfg: BackboneConfig
+
+    @nn.compact
+    def __call__(self, obs: dict) -> jnp.ndarray:
+        d = self.cfg.dims
+        w = d["width"]
+        img = obs["image"].astype(jnp.float32) / 255.0 - 0.5
+        for c in d["channels"]:
+            img = nn.gelu(nn.Conv(c, (3, 3), strides=2)(img))
+        img_tok = nn.Dense(w)(img.reshape(img.shape[0], -1, img.shape[-1]))
+        instr = obs["instruction"]
+        lang = nn.Embed(self.cfg.vocab_size, w)(instr)
+        lang = lang + self.param("lang_pos", nn.initializers.normal(0.02), (instr.shape[-1], w))
+        prop = nn.Dense(w)(nn.gelu(nn.Dense(w)(obs["proprio"])))[:, None]
+        queries = jnp.broadcast_to(self.param("queries", nn.initializers.normal(0.02), (self.cfg.n_queries, w)),
+                                   (img.shape[0], self.cfg.n_queries, w))
+        img_tok = img_tok + self.param("img_pos", nn.initializers.normal(0.02), img_tok.shape[1:])
+        x = jnp.concatenate([img_tok, lang, prop, queries], axis=1)
+        # Padding words (id 0) are never attended to.
+        valid = jnp.concatenate([jnp.ones(img_tok.shape[:2], bool), instr != 0,
+                                 jnp.ones(prop.shape[:2], bool), jnp.ones(queries.shape[:2], bool)], axis=1)
+        mask = nn.make_attention_mask(jnp.ones_like(valid), valid)
+        for _ in range(d["layers"]):
+            x = Block(w, d["heads"])(x, mask)
+        return nn.LayerNorm()(x[:, -self.cfg.n_queries:])

@@ -1,0 +1,100 @@
+"""Discrete-token VLA (OpenVLA-OFT style): a chunk of H x A action tokens decoded in parallel, each a
+categorical over ``n_bins`` uniform bins of the normalised range [-1, 1].
+
+Log-probabilities, entropies and KLs are those of the *tempered* distribution softmax(logits / T) that
+the tokens were sampled from (T = 1.6 for rollouts, as in SimpleVLA-RL), so the trainer's confidence
+(Eq. 3) and importance ratios use the sampling distribution itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import flax.linen as nn
+
+from t2vla_jax.policies.backbone import Backbone, BackboneConfig
+from t2vla_jax.policies.base import SampleAux, dummy_obs
+
+
+def tokens_to_actions(tokens: jax.Array, n_bins: int) -> jax.Array:
+    """Bin index -> bin centre in [-1, 1]."""
+    return -1.0 + (2.0 * tokens.astype(jnp.float32) + 1.0) / n_bins
+
+
+def actions_to_tokens(actions: jax.Array, n_bins: int) -> jax.Array:
+    """Normalised action in [-1, 1] -> bin index (values outside are clipped to the end bins)."""
+    idx = jnp.floor((jnp.clip(actions, -1.0, 1.0) + 1.0) / 2.0 * n_bins)
+    return jnp.clip(idx, 0, n_bins - 1).astype(jnp.int32)
+
+
+class _Net(nn.Module):
+    cfg: BackboneConfig
+    n_bins: int
+
+    @nn.compact
+    def __call__(self, obs):
+        return nn.Dense(self.n_bins)(Backbone(self.cfg)(obs))  # (B, H * A, n_bins)
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscretePolicy:
+    horizon: int = 8
+    action_dim: int = 7
+    n_bins: int = 256
+    size: str = "tiny"
+    vocab_size: int = 64
+
+    def __post_init__(self):
+        if self.n_bins < 2 or self.horizon < 1 or self.action_dim < 1:
+            raise ValueError(f"policy needs n_bins >= 2, horizon >= 1, action_dim >= 1; got {self}")
+        object.__setattr__(self, "_net", _Net(BackboneConfig(self.size, self.vocab_size, self.n_tokens), self.n_bins))
+
+    @property
+    def n_tokens(self) -> int:
+        return self.horizon * self.action_dim
+
+    def init(self, rng, obs_spec):
+        return self._net.init(rng, dummy_obs(obs_spec))
+
+    def logits(self, params, obs):
+        return self._net.apply(params, obs)
+
+    def _tempered_logp(self, params, obs, temperature):
+        t = jnp.asarray(temperature, jnp.float32).reshape(-1, 1, 1)
+        return jax.nn.log_softmax(self.logits(params, obs) / t, axis=-1)
+
+    def _chunk(self, tokens):
+        return tokens_to_actions(tokens, self.n_bins).reshape(tokens.shape[0], self.horizon, self.action_dim)
+
+    def sample(self, params, obs, rng, temperature):
+        batch = obs["proprio"].shape[0]
+        temp = jnp.broadcast_to(jnp.asarray(temperature, jnp.float32), (batch,))
+        logp_all = self._tempered_logp(params, obs, temp)
+        tokens = jax.random.categorical(rng, logp_all, axis=-1).astype(jnp.int32)
+        logp = jnp.take_along_axis(logp_all, tokens[..., None], axis=-1)[..., 0]
+        return self._chunk(tokens), SampleAux(tokens=tokens, temperature=temp, log_prob=logp)
+
+    def log_prob(self, params, obs, aux: SampleAux):
+        logp_all = self._tempered_logp(params, obs, aux.temperature)
+        return jnp.take_along_axis(logp_all, aux.tokens[..., None], axis=-1)[..., 0]
+
+    def entropy(self, params, obs, aux: SampleAux):
+        logp_all = self._tempered_logp(params, obs, aux.temperature)
+        return -jnp.sum(jnp.exp(logp_all) * logp_all, axis=-1)
+
+    def kl(self, params, ref_params, obs, aux: SampleAux):
+        """Exact per-token KL(pi_theta || pi_ref) of the tempered categoricals."""
+        lp = self._tempered_logp(params, obs, aux.temperature)
+        lq = self._tempered_logp(ref_params, obs, aux.temperature)
+        return jnp.sum(jnp.exp(lp) * (lp - lq), axis=-1)
+
+    def greedy(self, params, obs):
+        return self._chunk(jnp.argmax(self.logits(params, obs), axis=-1).astype(jnp.int32))
+
+    def sft_loss(self, params, batch):
+        """Cross-entropy over bins of the demonstrated chunk ``batch['actions']`` (B, H, A) in [-1, 1]."""
+        target = actions_to_tokens(batch["actions"].reshape(batch["actions"].shape[0], -1), self.n_bins)
+        logp_all = jax.nn.log_softmax(self.logits(params, batch["obs"]), axis=-1)
+        return -jnp.mean(jnp.take_along_axis(logp_all, target[..., None], axis=-1))

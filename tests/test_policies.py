@@ -1,0 +1,92 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from t2vla_jax.policies.discrete import DiscretePolicy, actions_to_tokens, tokens_to_actions
+
+SPEC = {"image": ((16, 16, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+
+
+def _obs(batch, seed=0):
+    rng = np.random.default_rng(seed)
+    instr = np.zeros((batch, 20), np.int32)
+    instr[:, :5] = rng.integers(2, 60, (batch, 5))
+    return {"image": jnp.asarray(rng.integers(0, 256, (batch, 16, 16, 3)), jnp.uint8),
+            "proprio": jnp.asarray(rng.normal(size=(batch, 6)), jnp.float32), "instruction": jnp.asarray(instr)}
+
+
+@pytest.fixture(scope="module")
+def discrete():
+    pol = DiscretePolicy(horizon=2, action_dim=7, n_bins=32, size="tiny", vocab_size=64)
+    params = pol.init(jax.random.PRNGKey(0), SPEC)
+    return pol, params
+
+
+def test_bins_round_trip():
+    centres = tokens_to_actions(jnp.arange(256), 256)
+    assert float(centres[0]) == pytest.approx(-1 + 1 / 256) and float(centres[-1]) == pytest.approx(1 - 1 / 256)
+    np.testing.assert_array_equal(actions_to_tokens(centres, 256), np.arange(256))
+    assert actions_to_tokens(jnp.array([-5.0, 5.0]), 256).tolist() == [0, 255]
+
+
+def test_shapes_dtypes_and_recorded_log_prob(discrete):
+    pol, params = discrete
+    obs = _obs(3)
+    chunk, aux = jax.jit(pol.sample)(params, obs, jax.random.PRNGKey(1), 1.6)
+    assert chunk.shape == (3, 2, 7) and chunk.dtype == jnp.float32
+    assert aux.tokens.shape == (3, 14) and aux.tokens.dtype == jnp.int32
+    assert np.all(np.abs(np.asarray(chunk)) < 1)
+    lp = jax.jit(pol.log_prob)(params, obs, aux)
+    np.testing.assert_allclose(lp, aux.log_prob, rtol=1e-5, atol=1e-6)
+    assert pol.entropy(params, obs, aux).shape == (3, 14)
+    assert pol.greedy(params, obs).shape == (3, 2, 7)
+
+
+def test_temperature_flattens_the_distribution(discrete):
+    pol, params = discrete
+    obs = _obs(4)
+    _, aux = pol.sample(params, obs, jax.random.PRNGKey(2), 1.0)
+    hot = aux.replace(temperature=jnp.full((4,), 1.6))
+    # Higher temperature: higher entropy everywhere, and the log-prob of the most likely token drops.
+    assert np.all(np.asarray(pol.entropy(params, obs, hot)) > np.asarray(pol.entropy(params, obs, aux)))
+    best = aux.replace(tokens=jnp.argmax(pol.logits(params, obs), -1).astype(jnp.int32))
+    assert np.all(np.asarray(pol.log_prob(params, obs, best.replace(temperature=jnp.full((4,), 1.6))))
+                  < np.asarray(pol.log_prob(params, obs, best)))
+
+
+def test_kl_zero_to_itself_positive_otherwise(discrete):
+    pol, params = discrete
+    obs = _obs(2)
+    _, aux = pol.sample(params, obs, jax.random.PRNGKey(3), 1.6)
+    np.testing.assert_allclose(pol.kl(params, params, obs, aux), 0.0, atol=1e-6)
+    other = pol.init(jax.random.PRNGKey(7), SPEC)
+    assert np.all(np.asarray(pol.kl(params, other, obs, aux)) > 0)
+
+
+def test_sft_overfits_one_demonstration(discrete):
+    pol, params = discrete
+    obs = _obs(1)
+    target = jnp.asarray(np.random.default_rng(0).uniform(-0.9, 0.9, (1, 2, 7)), jnp.float32)
+    batch = {"obs": obs, "actions": target}
+    opt = optax.adamw(3e-3)
+    state = opt.init(params)
+
+    @jax.jit
+    def step(p, s):
+        loss, g = jax.value_and_grad(pol.sft_loss)(p, batch)
+        u, s = opt.update(g, s, p)
+        return optax.apply_updates(p, u), s, loss
+
+    first = None
+    for _ in range(150):
+        params, state, loss = step(params, state)
+        first = float(loss) if first is None else first
+    assert float(loss) < 0.1 * first
+    np.testing.assert_array_equal(actions_to_tokens(pol.greedy(params, obs), 32), actions_to_tokens(target, 32))
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'base'\]"):
+        DiscretePolicy(size="huge")
