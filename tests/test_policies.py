@@ -90,3 +90,74 @@ def test_sft_overfits_one_demonstration(discrete):
 def test_bad_config():
     with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'base'\]"):
         DiscretePolicy(size="huge")
+
+
+# ---------------------------------------------------------------------------------------------- flow
+from t2vla_jax.policies.flow import FlowPolicy  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def flow():
+    pol = FlowPolicy(horizon=2, action_dim=7, denoise_steps=4, noise_level=0.5, size="tiny", vocab_size=64)
+    return pol, pol.init(jax.random.PRNGKey(0), SPEC)
+
+
+def test_flow_shapes_and_recorded_log_prob(flow):
+    pol, params = flow
+    obs = _obs(3)
+    chunk, aux = jax.jit(pol.sample)(params, obs, jax.random.PRNGKey(1), 1.0)
+    assert chunk.shape == (3, 2, 7) and chunk.dtype == jnp.float32
+    assert aux.x_k.shape == aux.x_next.shape == (3, 2, 7)
+    assert np.all((np.asarray(aux.step) >= 1) & (np.asarray(aux.step) <= 3))
+    lp = jax.jit(pol.log_prob)(params, obs, aux)
+    assert lp.shape == (3, 1) and np.isfinite(np.asarray(lp)).all()
+    np.testing.assert_allclose(lp, aux.log_prob, rtol=1e-5)
+    assert pol.entropy(params, obs, aux).shape == (3, 1)
+    g1, g2 = pol.greedy(params, obs), pol.greedy(params, obs)
+    np.testing.assert_array_equal(g1, g2)  # evaluation is the noiseless ODE
+
+
+def test_flow_loglik_is_the_numpy_gaussian_of_the_sde_step(flow):
+    pol, params = flow
+    obs = _obs(2)
+    _, aux = pol.sample(params, obs, jax.random.PRNGKey(4))
+    feat = pol._net.apply(params, obs, method=type(pol._net).encode)
+    mean, std = pol._sde_step(params, feat, aux.x_k, aux.step)
+    t = 1 - np.asarray(aux.step) / 4
+    np.testing.assert_allclose(np.asarray(std)[:, 0, 0], 0.5 * np.sqrt(t / (1 - t)) * np.sqrt(1 / 4), rtol=1e-5)
+    x, m, s = (np.asarray(a, np.float64) for a in (aux.x_next, mean, std))
+    ref = np.sum(-0.5 * ((x - m) / s) ** 2 - np.log(s) - 0.5 * np.log(2 * np.pi), axis=(1, 2))
+    np.testing.assert_allclose(np.asarray(aux.log_prob)[:, 0], ref, rtol=1e-4)
+
+
+def test_flow_kl_zero_to_itself_positive_otherwise(flow):
+    pol, params = flow
+    obs = _obs(2)
+    _, aux = pol.sample(params, obs, jax.random.PRNGKey(5))
+    np.testing.assert_allclose(pol.kl(params, params, obs, aux), 0.0, atol=1e-6)
+    assert np.all(np.asarray(pol.kl(params, pol.init(jax.random.PRNGKey(9), SPEC), obs, aux)) > 0)
+
+
+def test_flow_sft_overfits_one_demonstration(flow):
+    pol, params = flow
+    obs = _obs(1)
+    target = jnp.asarray(np.random.default_rng(1).uniform(-0.8, 0.8, (1, 2, 7)), jnp.float32)
+    opt = optax.adam(1e-2)
+    state = opt.init(params)
+
+    @jax.jit
+    def step(p, s, key):
+        loss, g = jax.value_and_grad(pol.sft_loss)(p, {"obs": obs, "actions": target, "rng": key})
+        u, s = opt.update(g, s, p)
+        return optax.apply_updates(p, u), s, loss
+
+    err0 = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+    for i in range(600):
+        params, state, _ = step(params, state, jax.random.PRNGKey(i))
+    err = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+    assert err < 0.25 * err0 and err < 0.1, (err0, err)
+
+
+def test_flow_bad_config():
+    with pytest.raises(ValueError, match="denoise_steps must be >= 2"):
+        FlowPolicy(denoise_steps=1)

@@ -1,0 +1,162 @@
+"""Flow-matching VLA (pi0 style): an action expert denoises a chunk (H, A) in K Euler steps, conditioned
+on the shared backbone's per-step features.
+
+Convention: t is the noise level, x_t = (1 - t) * action + t * noise, the network predicts the velocity
+v = noise - action, and the ODE runs from t = 1 (noise) to t = 0 (action) on t_k = 1 - k / K.
+
+For RL one denoising step per chunk is stochastic (Flow-SDE, as in Flow-GRPO / piRL / RLinf): with
+sigma_t = a * sqrt(t / (1 - t)) and dt = t_{k+1} - t_k < 0,
+    mean = x_t + [v + sigma_t^2 / (2 t) * (x_t + (1 - t) v)] * dt,   std = sigma_t * sqrt(-dt),
+which keeps the ODE's marginals; its Gaussian log-likelihood summed over (h, d) is the chunk's
+log-likelihood (Eq. 4). The stochastic step index is drawn per chunk from 1..K-1 (sigma is infinite at
+t = 1) and recorded, with x_k and x_{k+1}, in ``SampleAux``. Evaluation (``greedy``) runs the noiseless
+ODE from the noise mean (zeros), so it is deterministic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from t2vla_jax.confidence import gaussian_chunk_loglik
+from t2vla_jax.policies.backbone import Backbone, BackboneConfig
+from t2vla_jax.policies.base import SampleAux, dummy_obs
+
+
+def _time_embedding(t, dim: int = 16):
+    freqs = jnp.exp(jnp.linspace(0.0, jnp.log(100.0), dim // 2))
+    ang = t[..., None] * freqs
+    return jnp.concatenate([jnp.sin(ang), jnp.cos(ang)], -1)
+
+
+class _FlowNet(nn.Module):
+    cfg: BackboneConfig
+    action_dim: int
+
+    def setup(self):
+        self.backbone = Backbone(self.cfg)
+        w = self.cfg.dims["width"]
+        self.hidden = [nn.Dense(w), nn.Dense(w)]
+        self.out = nn.Dense(self.action_dim)
+
+    def encode(self, obs):
+        return self.backbone(obs)  # (B, H, W)
+
+    def velocity(self, feat, x, t):
+        """feat (B, H, W), x (B, H, A), t (B,) -> v (B, H, A)."""
+        temb = jnp.broadcast_to(_time_embedding(t)[:, None], x.shape[:2] + (16,))
+        h = jnp.concatenate([feat, x, temb], -1)
+        for layer in self.hidden:
+            h = nn.gelu(layer(h))
+        return self.out(h)
+
+    def __call__(self, obs, x, t):
+        return self.velocity(self.encode(obs), x, t)
+
+
+@dataclasses.dataclass(frozen=True)
+class FlowPolicy:
+    horizon: int = 8
+    action_dim: int = 7
+    denoise_steps: int = 5
+    noise_level: float = 0.5  # a in sigma_t = a * sqrt(t / (1 - t))
+    size: str = "tiny"
+    vocab_size: int = 64
+
+    def __post_init__(self):
+        if self.denoise_steps < 2:
+            raise ValueError(f"policy.denoise_steps must be >= 2 (one step is stochastic), got {self.denoise_steps}")
+        if self.noise_level <= 0:
+            raise ValueError(f"policy.noise_level must be > 0, got {self.noise_level}")
+        object.__setattr__(self, "_net", _FlowNet(BackboneConfig(self.size, self.vocab_size, self.horizon),
+                                                  self.action_dim))
+
+    def init(self, rng, obs_spec):
+        obs = dummy_obs(obs_spec)
+        return self._net.init(rng, obs, jnp.zeros((1, self.horizon, self.action_dim)), jnp.ones((1,)))
+
+    def _times(self):
+        return 1.0 - jnp.arange(self.denoise_steps + 1) / self.denoise_steps  # t_0 = 1 ... t_K = 0
+
+    def sde_moments(self, x, v, k):
+        """Mean and std (B, H, A) of the Flow-SDE transition from step k ((B,) int in 1..K-1) given the
+        predicted velocity v at (x, t_k)."""
+        t = self._times()[k]
+        dt = self._times()[k + 1] - t
+        t_ = jnp.minimum(t, 1.0 - 1e-4)[:, None, None]  # sigma is infinite at t = 1 (never the SDE step)
+        sigma = self.noise_level * jnp.sqrt(t_ / (1.0 - t_))
+        mean = x + (v + sigma**2 / (2.0 * t_) * (x + (1.0 - t_) * v)) * dt[:, None, None]
+        std = jnp.broadcast_to(sigma * jnp.sqrt(-dt)[:, None, None], x.shape)
+        return mean, std
+
+    def _sde_step(self, params, feat, x, k):
+        v = self._net.apply(params, feat, x, self._times()[k], method=_FlowNet.velocity)
+        return self.sde_moments(x, v, k)
+
+    def _denoise(self, params, feat, x, rng=None, stochastic_step=None):
+        times = self._times()
+        chain_k, chain_next = x, x
+        for k in range(self.denoise_steps):
+            t = jnp.broadcast_to(times[k], x.shape[:1])
+            v = self._net.apply(params, feat, x, t, method=_FlowNet.velocity)
+            ode = x + v * (times[k + 1] - times[k])
+            if stochastic_step is None or k == 0:
+                x = ode
+                continue
+            mean, std = self.sde_moments(x, v, jnp.full(x.shape[:1], k))
+            noise = jax.random.normal(jax.random.fold_in(rng, k), x.shape)
+            here = (stochastic_step == k)[:, None, None]
+            nxt = jnp.where(here, mean + std * noise, ode)
+            chain_k = jnp.where(here, x, chain_k)
+            chain_next = jnp.where(here, nxt, chain_next)
+            x = nxt
+        return x, chain_k, chain_next
+
+    def sample(self, params, obs, rng, temperature=1.0):
+        """``temperature`` is accepted for the protocol; the exploration noise is ``noise_level``."""
+        del temperature
+        batch = obs["proprio"].shape[0]
+        k_noise, k_step, k_sde = jax.random.split(rng, 3)
+        feat = self._net.apply(params, obs, method=_FlowNet.encode)
+        x1 = jax.random.normal(k_noise, (batch, self.horizon, self.action_dim))
+        step = jax.random.randint(k_step, (batch,), 1, self.denoise_steps)
+        chunk, x_k, x_next = self._denoise(params, feat, x1, k_sde, step)
+        aux = SampleAux(x_k=x_k, x_next=x_next, step=step, temperature=jnp.ones((batch,)))
+        aux = aux.replace(log_prob=self._loglik(params, feat, aux))
+        return chunk, aux
+
+    def _loglik(self, params, feat, aux):
+        mean, std = self._sde_step(params, feat, aux.x_k, aux.step)
+        return gaussian_chunk_loglik(aux.x_next, mean, std)[:, None]  # (B, 1): one "token" per chunk
+
+    def log_prob(self, params, obs, aux: SampleAux):
+        return self._loglik(params, self._net.apply(params, obs, method=_FlowNet.encode), aux)
+
+    def entropy(self, params, obs, aux: SampleAux):
+        _, std = self._sde_step(params, self._net.apply(params, obs, method=_FlowNet.encode), aux.x_k, aux.step)
+        return jnp.sum(0.5 * jnp.log(2 * jnp.pi * jnp.e * std**2), axis=(-2, -1))[:, None]
+
+    def kl(self, params, ref_params, obs, aux: SampleAux):
+        """Closed-form KL of the two Gaussians at the stochastic step (same std, different means)."""
+        mean_p, std = self._sde_step(params, self._net.apply(params, obs, method=_FlowNet.encode), aux.x_k, aux.step)
+        mean_q, _ = self._sde_step(ref_params, self._net.apply(ref_params, obs, method=_FlowNet.encode), aux.x_k,
+                                   aux.step)
+        return jnp.sum(jnp.square(mean_p - mean_q) / (2 * std**2), axis=(-2, -1))[:, None]
+
+    def greedy(self, params, obs):
+        feat = self._net.apply(params, obs, method=_FlowNet.encode)
+        x1 = jnp.zeros((obs["proprio"].shape[0], self.horizon, self.action_dim))
+        return self._denoise(params, feat, x1)[0]
+
+    def sft_loss(self, params, batch):
+        """Flow-matching loss on demonstrated chunks ``batch['actions']`` (B, H, A); needs ``batch['rng']``."""
+        a = batch["actions"]
+        k_t, k_e = jax.random.split(batch["rng"])
+        t = jax.random.uniform(k_t, a.shape[:1])
+        eps = jax.random.normal(k_e, a.shape)
+        x_t = (1.0 - t[:, None, None]) * a + t[:, None, None] * eps
+        v = self._net.apply(params, batch["obs"], x_t, t)
+        return jnp.mean(jnp.square(v - (eps - a)))
