@@ -1,6 +1,7 @@
 """Entry point: ``python -m t2vla_jax.train``.
 
-The MJX suites, policies and the test-time RL trainer arrive with later issues; until then the main job
+The MJX suites (envs/) and the policies (t2vla_jax/policies/) exist; demonstrations, SFT and the
+test-time RL trainer arrive with issues 4-5. Until then the main job
 runs the T²VLA scoring core (confidence -> local experts -> pool -> DTW hybrid reward -> GRPO advantages)
 once on synthetic rollouts, so that a fresh install shows the core working end to end, and says plainly
 that the full pipeline is not implemented yet.
@@ -53,8 +54,9 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    print("t2vla-jax: the demos / sft / eval / ttrl stages are not yet implemented (they need the MJX suites,")
-    print("the policies and the trainer, issues 3-5). Running the T²VLA scoring core on synthetic rollouts:\n")
+    print("t2vla-jax: the demos / sft / eval / ttrl stages are not yet implemented (the MJX suites and the")
+    print("policies exist; demonstrations, SFT and the trainer are issues 4-5). Running the T²VLA scoring core")
+    print("on synthetic rollouts:\n")
     _core_demo(args.seed)
     return 0
 
