@@ -35,6 +35,7 @@ POS_SCALE = 0.02
 YAW_SCALE = 0.15
 MAX_LEAD = 0.03
 ACTION_SIZE = 7
+WRIST_CAMERA = ([0.0, 0.0, 0.0], [0.0, 0.001, -1.0], 80)  # looking down, relative to the gripper; fov
 
 
 class ManipulationEnv(Env):
@@ -65,7 +66,7 @@ class ManipulationEnv(Env):
         cam = self.suite.camera
         self._dirs = jnp.asarray(camera.pinhole_rays(cam["pos"], cam["target"], cam["fov"], image_size, image_size))
         self._cam_pos = jnp.asarray(cam["pos"], jnp.float32)
-        self._wrist_dirs = jnp.asarray(camera.pinhole_rays([0, 0, 0], [0, 0.001, -1], 80, image_size, image_size))
+        self._wrist_dirs = jnp.asarray(camera.pinhole_rays(*WRIST_CAMERA, image_size, image_size))
         self._rgba = jnp.asarray(self.mj_model.geom_rgba)
 
     # ----------------------------------------------------------------------------------------------
@@ -157,12 +158,11 @@ class ManipulationEnv(Env):
         data = mjx.make_data(self._sys).replace(qpos=qpos)
         ctrl = jnp.concatenate([qpos[self._arm_qadr], jnp.full((2,), scene.FINGER_OPEN)])
         data = mjx.forward(self._sys, data.replace(ctrl=ctrl))
+        success = self.success(data, task_id)
         info = {
             "task_id": task_id, "init_index": init_index, "step": jnp.int32(0),
-            "horizon": self._task_arrays["horizon"][task_id], "success": jnp.bool_(False),
+            "horizon": self._task_arrays["horizon"][task_id], "success": success,
         }
-        success = self.success(data, task_id)
-        info["success"] = success
         obs = self.observe(data, task_id)
         return State(pipeline_state=data, obs=obs, reward=jnp.float32(0.0), done=jnp.float32(0.0),
                      metrics={"success": success.astype(jnp.float32)}, info=info)
@@ -210,14 +210,13 @@ class ManipulationEnv(Env):
         """Ray-cast image; ``size`` overrides the observation resolution (e.g. for videos)."""
         size = size or self.image_size
         if wrist:
-            dirs = self._wrist_dirs if size == self.image_size else jnp.asarray(
-                camera.pinhole_rays([0, 0, 0], [0, 0.001, -1], 80, size, size))
+            (pos, target, fov), cached = WRIST_CAMERA, self._wrist_dirs
             origin = self.ee_pose(data)[0] + jnp.array([0.0, 0.0, 0.06])
         else:
             cam = self.suite.camera
-            dirs = self._dirs if size == self.image_size else jnp.asarray(
-                camera.pinhole_rays(cam["pos"], cam["target"], cam["fov"], size, size))
+            pos, target, fov, cached = cam["pos"], cam["target"], cam["fov"], self._dirs
             origin = self._cam_pos
+        dirs = cached if size == self.image_size else jnp.asarray(camera.pinhole_rays(pos, target, fov, size, size))
         return camera.render(self._sys, data, origin, dirs, self._rgba, size, size)
 
     def observe(self, data: mjx.Data, task_id: jax.Array) -> dict:

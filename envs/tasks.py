@@ -19,7 +19,7 @@ import zlib
 import numpy as np
 import yaml
 
-from envs.scene import FIXTURE_KINDS, ObjectSpec, park_positions
+from envs.scene import ObjectSpec, park_positions
 
 SUITE_DIR = os.path.join(os.path.dirname(__file__), "suites")
 SUITES = ("spatial", "object", "goal", "long")
@@ -199,7 +199,3 @@ def compile_tasks(suite: SuiteSpec) -> TaskArrays:
 
 def all_instructions() -> list[str]:
     return [t.instruction for s in SUITES for t in load_suite(s).tasks]
-
-
-def is_fixture(kind: str) -> bool:
-    return kind in FIXTURE_KINDS
