@@ -1,0 +1,346 @@
+"""Run configuration: nested dataclasses, YAML files, ``key.sub=value`` overrides, and validation that
+names the field and the allowed values, all before anything is compiled.
+
+A config file holds any subset of the fields below; missing fields keep their defaults. Unknown keys are
+errors (a typo must not silently fall back to a default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import yaml
+
+STAGES = ("demos", "sft", "eval", "ttrl", "pipeline")
+POLICY_KINDS = ("discrete", "flow")
+POLICY_SIZES = ("tiny", "base")
+INIT_SOURCES = ("eval", "random")
+SCHEDULES = ("cosine", "constant")
+
+
+@dataclasses.dataclass
+class EnvConfig:
+    suite: str = "goal"
+    tasks: list | None = None  # subset of the suite's task names (null: all ten)
+    image_size: int = 32
+    max_steps: int | None = None  # cap on every task's horizon (short CPU runs); null: the task's horizon
+
+
+@dataclasses.dataclass
+class PolicyConfig:
+    kind: str = "discrete"
+    size: str = "tiny"
+    horizon: int = 8  # action chunk length H
+    n_bins: int = 256  # discrete only
+    denoise_steps: int = 5  # flow only
+    noise_level: float = 0.5  # flow only: a in sigma_t = a * sqrt(t / (1 - t))
+
+
+@dataclasses.dataclass
+class DemosConfig:
+    per_task: int = 50  # 1 (the paper's 1-shot) ... 50 (full)
+    path: str | None = None  # default: <run_dir>/demos.npz
+    hold_steps: int = 16  # steps kept after the expert finishes (it holds still: the policy learns to stop)
+    keep_failed: bool = False  # failed expert episodes are dropped by default
+
+
+@dataclasses.dataclass
+class SFTConfig:
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    log_every: int = 100
+    checkpoint: str | None = None  # where the SFT policy goes; default: <run_dir>/sft
+
+
+@dataclasses.dataclass
+class EvalConfig:
+    inits: int = 50  # fixed initial states per task (LIBERO: 50)
+    every: int = 10  # ttrl: evaluate every N epochs (0: only before and after)
+    videos: int = 4  # rollout videos written per evaluation stage (0: none)
+    video_size: int = 96
+
+
+@dataclasses.dataclass
+class RewardConfig:
+    mode: str = "t2vla"
+    fusion: str = "minmax"
+    similarity: str = "dtw"
+    normalization: str = "per_task"
+    per_batch_advantage: bool = False
+
+
+@dataclasses.dataclass
+class TTRLConfig:
+    epochs: int = 300
+    groups: int = 16  # GRPO groups per epoch: (task, initial state) pairs
+    group_size: int = 8  # rollouts per group
+    temperature: float = 1.6  # discrete sampling temperature (flow uses policy.noise_level)
+    init_source: str = "eval"  # groups start from the tasks' fixed evaluation states, or sampled ones
+    lr: float = 5e-6
+    schedule: str = "cosine"
+    weight_decay: float = 0.0
+    clip_low: float = 0.2
+    clip_high: float = 0.28
+    entropy_coef: float = 0.005
+    grad_clip: float = 2.0
+    update_epochs: int = 1
+    minibatches: int = 1
+    kl_coef: float = 0.02
+    kl_target: float = 0.04
+    kl_horizon: float = 10000.0
+    adaptive_kl: bool = True
+    pool_size: int = 5
+    idle_chunks: int = 2  # robot-stops rule: this many consecutive chunks of little motion end a rollout
+    idle_threshold: float = 0.004  # metres of end-effector motion per chunk counted as "stopped"
+    checkpoint_every: int = 10
+    keep_checkpoints: int = 3
+    base: str | None = None  # SFT checkpoint to start from; default: <run_dir>/sft
+
+
+@dataclasses.dataclass
+class Config:
+    stage: str = "pipeline"
+    seed: int = 0
+    run_dir: str = "runs/default"
+    resume: bool = False
+    progress: bool = True
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+    demos: DemosConfig = dataclasses.field(default_factory=DemosConfig)
+    sft: SFTConfig = dataclasses.field(default_factory=SFTConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+    ttrl: TTRLConfig = dataclasses.field(default_factory=TTRLConfig)
+
+    # ---------------------------------------------------------------------------------------------
+    @property
+    def demos_path(self) -> str:
+        return self.demos.path or os.path.join(self.run_dir, "demos.npz")
+
+    @property
+    def sft_dir(self) -> str:
+        return self.sft.checkpoint or os.path.join(self.run_dir, "sft")
+
+    @property
+    def base_dir(self) -> str:
+        return self.ttrl.base or self.sft_dir
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class ConfigError(ValueError):
+    """A bad config value; the message names the field and what is allowed."""
+
+
+def _fields(cls) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _merge(obj, data: dict, prefix: str = ""):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {data!r}")
+    fields = _fields(type(obj))
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in fields:
+            raise ConfigError(f"unknown config field {name!r}; valid fields here are {sorted(fields)}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            _merge(current, value, f"{name}.")
+        else:
+            setattr(obj, key, value)
+    return obj
+
+
+def parse_override(item: str) -> dict:
+    """``a.b=value`` -> {"a": {"b": value}}, the value parsed as YAML (numbers, bools, lists, null)."""
+    if "=" not in item:
+        raise ConfigError(f"override {item!r} must look like key.sub=value")
+    key, raw = item.split("=", 1)
+    value = yaml.safe_load(raw) if raw != "" else ""
+    out: dict = {}
+    node = out
+    parts = key.strip().split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+    return out
+
+
+def load_config(path: str | None = None, overrides: list[str] | tuple = ()) -> Config:
+    """Defaults, then the YAML file, then the overrides; validated."""
+    cfg = Config()
+    if path is not None:
+        if not os.path.exists(path):
+            raise ConfigError(f"config file {path!r} does not exist")
+        with open(path) as f:
+            data = yaml.safe_load(f) or {}
+        _merge(cfg, data)
+    for item in overrides:
+        _merge(cfg, parse_override(item))
+    validate(cfg)
+    return cfg
+
+
+def from_dict(data: dict) -> Config:
+    cfg = _merge(Config(), data)
+    validate(cfg)
+    return cfg
+
+
+# -------------------------------------------------------------------------------------------------
+def _check_type(name, value, types, desc):
+    if isinstance(value, bool) and bool not in types:
+        raise ConfigError(f"{name} must be {desc}, got {value!r}")
+    if not isinstance(value, types):
+        raise ConfigError(f"{name} must be {desc}, got {value!r}")
+
+
+def _choice(name, value, allowed):
+    if value not in allowed:
+        raise ConfigError(f"{name} must be one of {list(allowed)}, got {value!r}")
+
+
+def _int(name, value, lo=None, hi=None):
+    _check_type(name, value, (int,), "an integer")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ConfigError(f"{name} must be an integer {rng}, got {value!r}")
+
+
+def _float(name, value, lo=None, hi=None, open_lo=False):
+    _check_type(name, value, (int, float), "a number")
+    bad = (lo is not None and (value <= lo if open_lo else value < lo)) or (hi is not None and value > hi)
+    if bad:
+        sym = ">" if open_lo else ">="
+        rng = f"{sym} {lo}" if hi is None else f"in {'(' if open_lo else '['}{lo}, {hi}]"
+        raise ConfigError(f"{name} must be a number {rng}, got {value!r}")
+
+
+def _bool(name, value):
+    _check_type(name, value, (bool,), "true or false")
+
+
+def validate(cfg: Config) -> Config:
+    """Raise ConfigError naming the first bad field and its allowed values."""
+    from envs.tasks import SUITES, load_suite
+    from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES
+    from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
+
+    _choice("stage", cfg.stage, STAGES)
+    _int("seed", cfg.seed, 0)
+    _check_type("run_dir", cfg.run_dir, (str,), "a path")
+    _bool("resume", cfg.resume)
+    _bool("progress", cfg.progress)
+
+    e = cfg.env
+    _choice("env.suite", e.suite, SUITES)
+    if e.tasks is not None:
+        names = list(load_suite(e.suite).task_names)
+        if not isinstance(e.tasks, list) or not e.tasks:
+            raise ConfigError(f"env.tasks must be null or a non-empty list of task names from {names}")
+        for t in e.tasks:
+            _choice("env.tasks[]", t, names)
+    _int("env.image_size", e.image_size, 8, 256)
+    if e.max_steps is not None:
+        _int("env.max_steps", e.max_steps, 1)
+
+    p = cfg.policy
+    _choice("policy.kind", p.kind, POLICY_KINDS)
+    _choice("policy.size", p.size, POLICY_SIZES)
+    _int("policy.horizon", p.horizon, 1, 64)
+    _int("policy.n_bins", p.n_bins, 2, 4096)
+    _int("policy.denoise_steps", p.denoise_steps, 2, 64)
+    _float("policy.noise_level", p.noise_level, 0, open_lo=True)
+
+    d = cfg.demos
+    _int("demos.per_task", d.per_task, 1, 1000)
+    _int("demos.hold_steps", d.hold_steps, 0)
+    _bool("demos.keep_failed", d.keep_failed)
+
+    s = cfg.sft
+    _int("sft.steps", s.steps, 0)
+    _int("sft.batch_size", s.batch_size, 1)
+    _float("sft.lr", s.lr, 0, open_lo=True)
+    _float("sft.weight_decay", s.weight_decay, 0)
+    _int("sft.warmup", s.warmup, 0)
+    _int("sft.log_every", s.log_every, 1)
+
+    v = cfg.eval
+    _int("eval.inits", v.inits, 1, 50)
+    _int("eval.every", v.every, 0)
+    _int("eval.videos", v.videos, 0)
+    _int("eval.video_size", v.video_size, 8, 512)
+
+    r = cfg.reward
+    _choice("reward.mode", r.mode, REWARD_MODES)
+    _choice("reward.fusion", r.fusion, FUSION_STRATEGIES)
+    _choice("reward.similarity", r.similarity, SIMILARITIES)
+    _choice("reward.normalization", r.normalization, NORMALIZATIONS)
+    _bool("reward.per_batch_advantage", r.per_batch_advantage)
+
+    t = cfg.ttrl
+    _int("ttrl.epochs", t.epochs, 0)
+    _int("ttrl.groups", t.groups, 1)
+    _int("ttrl.group_size", t.group_size, 2)  # GRPO needs at least two rollouts per group
+    _float("ttrl.temperature", t.temperature, 0, open_lo=True)
+    _choice("ttrl.init_source", t.init_source, INIT_SOURCES)
+    _float("ttrl.lr", t.lr, 0)
+    _choice("ttrl.schedule", t.schedule, SCHEDULES)
+    _float("ttrl.weight_decay", t.weight_decay, 0)
+    _float("ttrl.clip_low", t.clip_low, 0, 1)
+    _float("ttrl.clip_high", t.clip_high, 0)
+    _float("ttrl.entropy_coef", t.entropy_coef, 0)
+    _float("ttrl.grad_clip", t.grad_clip, 0, open_lo=True)
+    _int("ttrl.update_epochs", t.update_epochs, 1)
+    _int("ttrl.minibatches", t.minibatches, 1)
+    n = t.groups * t.group_size
+    if n % t.minibatches:
+        raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")
+    _float("ttrl.kl_coef", t.kl_coef, 0)
+    _float("ttrl.kl_target", t.kl_target, 0, open_lo=True)
+    _float("ttrl.kl_horizon", t.kl_horizon, 0, open_lo=True)
+    _bool("ttrl.adaptive_kl", t.adaptive_kl)
+    _int("ttrl.pool_size", t.pool_size, 1)
+    _int("ttrl.idle_chunks", t.idle_chunks, 1)
+    _float("ttrl.idle_threshold", t.idle_threshold, 0)
+    _int("ttrl.checkpoint_every", t.checkpoint_every, 1)
+    _int("ttrl.keep_checkpoints", t.keep_checkpoints, 1)
+    return cfg
+
+
+def describe() -> str:
+    """Every field with its default, for ``--help``."""
+    lines = []
+
+    def walk(obj, prefix):
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{f.name}.")
+            else:
+                lines.append(f"  {prefix}{f.name} = {value!r}")
+
+    walk(Config(), "")
+    allowed = {
+        "stage": STAGES, "policy.kind": POLICY_KINDS, "policy.size": POLICY_SIZES,
+        "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES,
+    }
+    lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))
+    lines.append("reward.mode, reward.fusion, reward.similarity, env.suite: see README (validated on load)")
+    return "\n".join(lines)
+
+
+def dump(cfg: Config, path: str) -> None:
+    with open(path, "w") as f:
+        yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
+
+
+def as_jsonable(x: Any):
+    return dataclasses.asdict(x) if dataclasses.is_dataclass(x) else x

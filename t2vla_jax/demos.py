@@ -1,0 +1,160 @@
+"""Demonstration datasets from the scripted experts: generated in jitted batches, stored on disk, sampled
+for SFT.
+
+Format (``demos.npz``, NumPy's uncompressed archive, plus the same metadata beside it as ``demos.json``):
+
+    image        (N, T, S, S, 3) uint8    agent-view image *before* each step's action
+    proprio      (N, T, 6)       float32  proprio before each step
+    instruction  (N, 20)         int32    word ids of the task's instruction
+    action       (N, T, 7)       float32  the expert's environment action (un-normalised)
+    length       (N,)            int32    valid steps: until the expert finished, plus ``hold_steps``
+    task_id      (N,)            int32    index into ``meta.tasks``
+    success      (N,)            bool     the task's success predicate at the last valid step
+    meta         ()              str      JSON: format, suite, tasks, seed, per_task, image_size,
+                                          hold_steps, action_stats (low/high/varies per dimension), ...
+
+Initial states are *sampled* from the tasks' placement regions with the seed, never the 50 fixed
+evaluation states, so evaluation measures generalisation to unseen placements. Failed expert episodes
+are dropped unless ``keep_failed`` (the experts succeed >= 96% of the time; see docs/ENVS.md).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.env import ManipulationEnv
+from envs.expert import expert_action, init_expert
+from t2vla_jax.actions import ActionStats
+
+FORMAT = "t2vla-demos/1"
+
+
+def _episode(env: ManipulationEnv, rng, task_id, n_steps: int):
+    """One expert episode from a sampled initial state, recording the observation before every step."""
+    k_reset, k_exp, k_loop = jax.random.split(rng, 3)
+    state = env.reset_to(k_reset, task_id, -1)
+    es = init_expert(k_exp)
+    n_plan = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
+
+    def body(carry, key):
+        state, es = carry
+        obs = state.obs
+        action, es_next = expert_action(env, state, es, key)
+        nxt = env.step(state, action, observe=True)
+        out = {"image": obs["image"], "proprio": obs["proprio"], "action": action,
+               "active": es.step_idx < n_plan, "success": nxt.info["success"]}
+        return (nxt, es_next), out
+
+    _, traj = jax.lax.scan(body, (state, es), jax.random.split(k_loop, n_steps))
+    return traj
+
+
+def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int = 16,
+             max_steps: int | None = None, batch: int = 512, keep_failed: bool = False,
+             progress: bool = False) -> dict:
+    """``per_task`` successful expert demonstrations of every task of ``env`` (numpy arrays, see module doc).
+
+    Episodes run in jitted, vmapped batches of at most ``batch``; failed ones are replaced by extra
+    attempts (up to 3 rounds) so each task gets ``per_task`` demonstrations when the expert allows.
+    """
+    if not env.camera_enabled:
+        raise ValueError("demonstrations need the camera: make the env with camera_enabled=True")
+    horizon = int(np.max(env.tasks.horizon))
+    n_steps = horizon if max_steps is None else min(horizon, max_steps)
+    n_tasks = env.n_tasks
+    total = n_tasks * per_task
+    size = min(batch, total + max(1, total // 8))  # a little spare for failures
+    run = jax.jit(jax.vmap(lambda k, t: _episode(env, k, t, n_steps)))
+    kept: dict[int, list] = {t: [] for t in range(n_tasks)}
+    key = jax.random.PRNGKey(seed)
+    attempts = 0
+    t0 = time.time()
+    for round_ in range(3 + (total + size - 1) // size):
+        need = [t for t in range(n_tasks) for _ in range(per_task - len(kept[t]))]
+        if not need:
+            break
+        tasks = np.resize(np.asarray(need, np.int32), size)  # fill the batch (fixed shape: one compile)
+        key, sub = jax.random.split(key)
+        traj = jax.device_get(run(jax.random.split(sub, size), jnp.asarray(tasks)))
+        attempts += size
+        active = traj["active"]
+        done_at = np.where(active.any(1), active.shape[1] - np.argmax(active[:, ::-1], axis=1), 0)
+        length = np.minimum(done_at + hold_steps, n_steps)
+        for i, t in enumerate(tasks):
+            ok = bool(traj["success"][i, length[i] - 1])
+            if (ok or keep_failed) and len(kept[int(t)]) < per_task:
+                kept[int(t)].append({k: v[i] for k, v in traj.items()} | {"length": length[i], "ok": ok})
+        if progress:
+            got = sum(len(v) for v in kept.values())
+            print(f"demos: {got}/{total} kept after {attempts} episodes ({time.time() - t0:.0f} s)", flush=True)
+    eps = [(t, e) for t in range(n_tasks) for e in kept[t]]
+    short = {env.suite.task_names[t]: per_task - len(kept[t]) for t in range(n_tasks) if len(kept[t]) < per_task}
+    if not eps:
+        raise RuntimeError("the expert produced no successful demonstration")
+    data = {
+        "image": np.stack([e["image"] for _, e in eps]).astype(np.uint8),
+        "proprio": np.stack([e["proprio"] for _, e in eps]).astype(np.float32),
+        "instruction": np.asarray(env._instructions)[[t for t, _ in eps]].astype(np.int32),
+        "action": np.stack([e["action"] for _, e in eps]).astype(np.float32),
+        "length": np.asarray([e["length"] for _, e in eps], np.int32),
+        "task_id": np.asarray([t for t, _ in eps], np.int32),
+        "success": np.asarray([e["ok"] for _, e in eps], bool),
+    }
+    valid = np.arange(n_steps)[None] < data["length"][:, None]
+    stats = ActionStats.from_actions(data["action"][valid])
+    data["meta"] = {
+        "format": FORMAT, "suite": env.suite.name, "tasks": list(env.suite.task_names), "seed": seed,
+        "per_task": per_task, "image_size": env.image_size, "hold_steps": hold_steps, "n_steps": n_steps,
+        "episodes": len(eps), "attempts": attempts, "missing": short, "action_stats": stats.to_json(),
+        "mean_length": float(data["length"].mean()), "generation_s": round(time.time() - t0, 2),
+    }
+    return data
+
+
+def save(data: dict, path: str) -> None:
+    """Write ``path`` (.npz) and its metadata as ``.json`` beside it, atomically (tmp file + rename)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    arrays = {k: v for k, v in data.items() if k != "meta"}
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, meta=np.asarray(json.dumps(data["meta"])), **arrays)
+    os.replace(tmp, path)
+    with open(os.path.splitext(path)[0] + ".json", "w") as f:
+        json.dump(data["meta"], f, indent=1)
+
+
+def load(path: str) -> dict:
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no demonstration dataset at {path!r}; run the 'demos' stage first")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files if k != "meta"}
+        data["meta"] = json.loads(str(z["meta"]))
+    if data["meta"].get("format") != FORMAT:
+        raise ValueError(f"{path!r} is not a {FORMAT} dataset (format {data['meta'].get('format')!r})")
+    return data
+
+
+def action_stats(data: dict) -> ActionStats:
+    return ActionStats.from_json(data["meta"]["action_stats"])
+
+
+def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: int) -> dict:
+    """A jittable SFT batch: uniform valid (episode, step) pairs; the observation at that step and the
+    normalised action chunk that follows (past the episode's end, the last action is repeated)."""
+    k_e, k_t = jax.random.split(rng)
+    n = dev["length"].shape[0]
+    e = jax.random.randint(k_e, (batch_size,), 0, n)
+    length = dev["length"][e]
+    t = jnp.floor(jax.random.uniform(k_t, (batch_size,)) * length).astype(jnp.int32)
+    idx = jnp.minimum(t[:, None] + jnp.arange(horizon)[None], length[:, None] - 1)
+    actions = dev["action"][e[:, None], idx]  # (B, H, A)
+    obs = {"image": dev["image"][e, t], "proprio": dev["proprio"][e, t], "instruction": dev["instruction"][e]}
+    return {"obs": obs, "actions": stats.normalize(actions)}
+
+
+__all__ = ["generate", "save", "load", "action_stats", "sample_batch", "FORMAT"]

@@ -1,0 +1,82 @@
+"""Evaluation with LIBERO's protocol: every task from each of its fixed initial states (50 by default),
+greedy decoding, the episode ends at the first success or the horizon; success rates per task and per
+suite with Wilson 95% confidence intervals, as a Markdown table and a JSON-ready dict."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from t2vla_jax.rollout import horizon_chunks, rollout, success_within
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (well behaved at 0% and 100%, unlike the normal one)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def n_chunks_for(env, chunk: int, max_steps: int | None) -> int:
+    horizon = int(np.max(env.tasks.horizon))
+    steps = horizon if max_steps is None else min(horizon, max_steps)
+    return (steps + chunk - 1) // chunk
+
+
+def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0):
+    """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
+    episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i)."""
+    chunk = policy.horizon
+    n_chunks = n_chunks_for(env, chunk, max_steps)
+    n_tasks = env.n_tasks
+    tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)
+    inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks)
+    # one video per task (its first initial state), up to n_videos
+    video_idx = jnp.asarray([t * n_inits for t in range(n_tasks)][:n_videos], jnp.int32)
+
+    @jax.jit
+    def evaluate(params):
+        keys = jax.random.split(jax.random.PRNGKey(0), tasks.shape[0])  # unused: the inits are fixed
+        state = jax.vmap(env.reset_to)(keys, tasks, inits)
+        _, rec = rollout(env, policy, params, stats, state, jax.random.PRNGKey(0), n_chunks=n_chunks,
+                         greedy=True, record_qpos=n_videos > 0)
+        limit = horizon_chunks(state.info["horizon"], chunk, n_chunks) * chunk
+        success = success_within(rec["success"], limit)
+        t = jnp.arange(rec["success"].shape[1])[None]
+        first = jnp.argmax(rec["success"] & (t < limit[:, None]), axis=1)
+        first = jnp.where(success, first, limit)
+        qpos = rec["qpos"][video_idx] if n_videos > 0 else None
+        return success, first, qpos
+
+    return evaluate
+
+
+def summarize(success: np.ndarray, task_names, n_inits: int, suite: str) -> dict:
+    """Per-task and whole-suite success with 95% CIs."""
+    success = np.asarray(success).reshape(len(task_names), n_inits)
+    tasks = {}
+    for name, row in zip(task_names, success):
+        k = int(row.sum())
+        lo, hi = wilson_interval(k, n_inits)
+        tasks[name] = {"successes": k, "episodes": n_inits, "rate": k / n_inits, "ci95": [lo, hi]}
+    k, n = int(success.sum()), success.size
+    lo, hi = wilson_interval(k, n)
+    return {"suite": suite, "tasks": tasks,
+            "overall": {"successes": k, "episodes": n, "rate": k / n, "ci95": [lo, hi]}}
+
+
+def markdown_table(summary: dict, title: str = "") -> str:
+    lines = [f"**{title}**", ""] if title else []
+    lines += ["| task | success | rate | 95% CI |", "| --- | ---: | ---: | --- |"]
+    rows = list(summary["tasks"].items()) + [(f"**{summary['suite']} (all)**", summary["overall"])]
+    for name, r in rows:
+        lines.append(f"| {name} | {r['successes']}/{r['episodes']} | {100 * r['rate']:.1f}% | "
+                     f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}] |")
+    return "\n".join(lines)

@@ -1,0 +1,93 @@
+"""Supervised fine-tuning by behaviour cloning on a demonstration dataset: the policy's own ``sft_loss``
+(cross-entropy over bins for discrete, flow matching for flow), Optax AdamW with warm-up + cosine decay and
+gradient clipping; ``log_every`` steps run as one jitted ``lax.scan`` on device."""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from t2vla_jax import demos as demos_lib
+
+
+@struct.dataclass
+class SFTState:
+    params: dict
+    opt_state: optax.OptState
+    rng: jax.Array
+    step: jax.Array
+
+
+def make_optimizer(lr: float, weight_decay: float, warmup: int, total_steps: int, grad_clip: float = 1.0):
+    schedule = optax.warmup_cosine_decay_schedule(0.0, lr, max(warmup, 1), max(total_steps, warmup + 1),
+                                                  end_value=lr * 0.05)
+    return optax.chain(optax.clip_by_global_norm(grad_clip), optax.adamw(schedule, weight_decay=weight_decay))
+
+
+def shift_augment(images, rng, pad: int = 2):
+    """Random translations of up to ``pad`` pixels (edge-padded), the usual BC image augmentation."""
+    b, h, w, _ = images.shape
+    padded = jnp.pad(images, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    offs = jax.random.randint(rng, (b, 2), 0, 2 * pad + 1)
+    crop = lambda im, o: jax.lax.dynamic_slice(im, (o[0], o[1], 0), (h, w, im.shape[-1]))  # noqa: E731
+    return jax.vmap(crop)(padded, offs)
+
+
+def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = True):
+    def loss_fn(params, batch):
+        return policy.sft_loss(params, batch)
+
+    def one(state: SFTState, dev):
+        rng, k_batch, k_aug, k_loss = jax.random.split(state.rng, 4)
+        batch = demos_lib.sample_batch(dev, stats, k_batch, batch_size, policy.horizon)
+        if augment:
+            batch["obs"]["image"] = shift_augment(batch["obs"]["image"], k_aug)
+        batch["rng"] = k_loss
+        loss, grads = jax.value_and_grad(loss_fn)(state.params, batch)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return SFTState(params, opt_state, rng, state.step + 1), loss
+
+    return one
+
+
+def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_decay: float, warmup: int,
+          log_every: int, seed: int, augment: bool = True, on_log=None, params=None):
+    """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)).
+
+    ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress).
+    """
+    stats = demos_lib.action_stats(data)
+    dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length")}
+    rng = jax.random.PRNGKey(seed)
+    k_init, k_train = jax.random.split(rng)
+    obs_spec = {"image": (data["image"].shape[2:], jnp.uint8), "proprio": ((data["proprio"].shape[-1],), jnp.float32),
+                "instruction": ((data["instruction"].shape[-1],), jnp.int32)}
+    if params is None:
+        params = policy.init(k_init, obs_spec)
+    optimizer = make_optimizer(lr, weight_decay, warmup, steps)
+    state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0))
+    one = make_sft_step(policy, optimizer, stats, batch_size, augment)
+
+    @functools.partial(jax.jit, static_argnums=2)
+    def block(state, dev, length):
+        return jax.lax.scan(lambda s, _: one(s, dev), state, None, length=length)
+
+    losses = []
+    done = 0
+    while done < steps:
+        n = min(log_every, steps - done)  # a shorter last block compiles once more, but runs exactly `steps`
+        t0 = time.time()
+        state, loss = block(state, dev, n)
+        loss = np.asarray(loss)
+        losses.append(loss)
+        done += n
+        if on_log is not None:
+            on_log(done, float(loss.mean()), n / max(time.time() - t0, 1e-9))
+    return state.params, (np.concatenate(losses) if losses else np.zeros((0,)))

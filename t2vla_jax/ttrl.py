@@ -1,0 +1,208 @@
+"""The T²VLA test-time RL epoch (Algorithm 1) as one jitted, pure function of the ``TrainState``.
+
+    sample G groups (task, initial state) x N rollouts -> MJX rollout with action chunks (rollout.py)
+    -> effective horizon (robot-stops rule; the oracle uses first success) -> confidence (Eq. 3 / Eq. 5)
+    -> local experts, pool, DTW, hybrid reward, KL penalty, group advantages (scoring.py, Eqs. 6-13)
+    -> clipped-surrogate updates (Eq. 14) with an entropy bonus, grad-norm clip, AdamW + schedule
+    -> adaptive KL coefficient -> scalar metrics
+
+The env's success enters only (a) the ``env_success`` oracle's reward and horizon and (b) the monitoring
+metrics. ``success_transform`` (0 identity, 1 negation, 2 coin flips) exists so the no-leak test can
+corrupt it and check that nothing in a self-reward mode changes.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from t2vla_jax.confidence import discrete_confidence, flow_confidence
+from t2vla_jax.experts import ExpertPool
+from t2vla_jax.grpo import AdaptiveKLController, clipped_surrogate
+from t2vla_jax.rollout import (first_success_chunks, horizon_chunks, robot_stop_chunks, rollout,
+                               success_within)
+from t2vla_jax.scoring import ScoringConfig, score_rollouts
+
+N_EVAL_INITS = 50
+
+
+@struct.dataclass
+class TrainState:
+    params: dict
+    ref_params: dict  # the frozen SFT policy (KL reference)
+    opt_state: optax.OptState
+    pool: ExpertPool
+    kl: AdaptiveKLController
+    rng: jax.Array
+    epoch: jax.Array
+
+
+def scoring_config(cfg) -> ScoringConfig:
+    r = cfg.reward
+    return ScoringConfig(mode=r.mode, fusion=r.fusion, similarity=r.similarity, normalization=r.normalization,
+                         per_batch_advantage=r.per_batch_advantage)
+
+
+def make_optimizer(t, total_updates: int):
+    if t.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(t.lr, max(total_updates, 1))
+    else:
+        lr = t.lr
+    return optax.chain(optax.clip_by_global_norm(t.grad_clip), optax.adamw(lr, weight_decay=t.weight_decay))
+
+
+def batch_sharding(mesh: Mesh | None):
+    return None if mesh is None else NamedSharding(mesh, PartitionSpec("batch"))
+
+
+def default_mesh() -> Mesh:
+    """All local (and, after ``jax.distributed.initialize``, global) devices on one ``batch`` axis."""
+    import numpy as np
+
+    return Mesh(np.asarray(jax.devices()), ("batch",))
+
+
+def perturb_success(success, mode, key):
+    """The no-leak test hook: 0 keeps, 1 negates, 2 replaces the env's success by coin flips."""
+    noise = jax.random.bernoulli(key, 0.5, success.shape)
+    return jnp.select([mode == 1, mode == 2], [~success, noise], success)
+
+
+class Trainer:
+    """Builds the epoch function for one (config, env, policy, action statistics)."""
+
+    def __init__(self, cfg, env, policy, stats, mesh: Mesh | None = None):
+        self.cfg, self.env, self.policy, self.stats, self.mesh = cfg, env, policy, stats, mesh
+        t = cfg.ttrl
+        self.t = t
+        self.chunk = policy.horizon
+        horizon = int(max(env.tasks.horizon))
+        steps = horizon if cfg.env.max_steps is None else min(horizon, cfg.env.max_steps)
+        self.n_chunks = (steps + self.chunk - 1) // self.chunk
+        self.t_max = self.n_chunks * self.chunk
+        self.n_rollouts = t.groups * t.group_size
+        if mesh is not None and self.n_rollouts % mesh.size:
+            raise ValueError(f"ttrl.groups * ttrl.group_size = {self.n_rollouts} must be divisible by the "
+                             f"number of devices ({mesh.size})")
+        self.scoring = scoring_config(cfg)
+        self.oracle = cfg.reward.mode == "env_success"
+        self.optimizer = make_optimizer(t, t.epochs * t.update_epochs * t.minibatches)
+        self.epoch = jax.jit(self._epoch)
+
+    # ---------------------------------------------------------------------------------------------
+    def init_state(self, params, seed: int) -> TrainState:
+        return TrainState(
+            params=params, ref_params=jax.tree_util.tree_map(jnp.copy, params),
+            opt_state=self.optimizer.init(params),
+            pool=ExpertPool.empty(self.env.n_tasks, self.t.pool_size, self.t_max, 7),
+            kl=AdaptiveKLController.create(self.t.kl_coef, self.t.kl_target, self.t.kl_horizon),
+            rng=jax.random.PRNGKey(seed), epoch=jnp.int32(0))
+
+    def _constrain(self, tree):
+        sharding = batch_sharding(self.mesh)
+        if sharding is None:
+            return tree
+        return jax.tree_util.tree_map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
+
+    def _start_states(self, key):
+        """G groups of (task, initial state), each repeated group_size times (identical starts in a group)."""
+        t, env = self.t, self.env
+        k_task, k_init, k_reset = jax.random.split(key, 3)
+        offset = jax.random.randint(k_task, (), 0, env.n_tasks)
+        group_task = (offset + jnp.arange(t.groups)) % env.n_tasks  # balanced over tasks
+        if t.init_source == "eval":
+            group_init = jax.random.randint(k_init, (t.groups,), 0, N_EVAL_INITS)
+        else:
+            group_init = jnp.full((t.groups,), -1, jnp.int32)
+        group_keys = jax.random.split(k_reset, t.groups)
+        rep = lambda x: jnp.repeat(x, t.group_size, axis=0)  # noqa: E731
+        task_ids, init_ids, keys = rep(group_task), rep(group_init), rep(group_keys)
+        group_ids = rep(jnp.arange(t.groups))
+        state = jax.vmap(self.env.reset_to)(keys, task_ids, init_ids)
+        return self._constrain(state), task_ids, group_ids
+
+    def _confidence(self, log_prob, chunk_mask):
+        if self.cfg.policy.kind == "discrete":
+            return jax.vmap(discrete_confidence)(log_prob, chunk_mask)
+        return jax.vmap(flow_confidence)(log_prob[..., 0], chunk_mask)
+
+    def _update(self, state: TrainState, rec, chunk_mask, advantages, key):
+        """PPO-style passes over the batch: ``update_epochs`` x ``minibatches`` clipped-surrogate steps."""
+        t, policy = self.t, self.policy
+        n, c = chunk_mask.shape
+        mb = n // t.minibatches
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731  (N, C, ...) -> (N * C, ...)
+
+        def loss_fn(params, idx):
+            take = lambda x: flat(x[idx])  # noqa: E731
+            obs = jax.tree_util.tree_map(take, rec["obs"])
+            aux = jax.tree_util.tree_map(take, rec["aux"])
+            logp = policy.log_prob(params, obs, aux).reshape(mb, -1)  # (mb, C * L)
+            n_tok = logp.shape[1] // c
+            logp_old = rec["log_prob"][idx].reshape(mb, -1)
+            mask = jnp.repeat(chunk_mask[idx], n_tok, axis=1)
+            pg, diag = clipped_surrogate(logp, logp_old, advantages[idx], mask, t.clip_low, t.clip_high)
+            ent = policy.entropy(params, obs, aux).reshape(mb, -1)
+            entropy = jnp.sum(jnp.where(mask, ent, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+            return pg - t.entropy_coef * entropy, {"pg_loss": pg, "entropy": entropy, **diag}
+
+        def step(carry, idx):
+            params, opt_state = carry
+            (loss, diag), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, idx)
+            updates, opt_state = self.optimizer.update(grads, opt_state, params)
+            params = optax.apply_updates(params, updates)
+            return (params, opt_state), {"loss": loss, "grad_norm": optax.global_norm(grads), **diag}
+
+        perms = jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(key, t.update_epochs))
+        batches = perms.reshape(t.update_epochs * t.minibatches, mb)
+        (params, opt_state), diags = jax.lax.scan(step, (state.params, state.opt_state), batches)
+        return params, opt_state, jax.tree_util.tree_map(jnp.mean, diags)
+
+    def _epoch(self, state: TrainState, success_transform=0):
+        t, chunk = self.t, self.chunk
+        rng, k_start, k_roll, k_upd, k_noise = jax.random.split(state.rng, 5)
+        start, task_ids, group_ids = self._start_states(k_start)
+        _, rec = rollout(self.env, self.policy, state.params, self.stats, start, k_roll, n_chunks=self.n_chunks,
+                         temperature=t.temperature, ref_params=state.ref_params)
+        success = perturb_success(rec["success"], success_transform, k_noise)  # monitoring / oracle only
+        limit = horizon_chunks(start.info["horizon"], chunk, self.n_chunks)
+        if self.oracle:
+            n_valid = first_success_chunks(success, chunk, limit)
+        else:
+            n_valid = robot_stop_chunks(rec["motion"], t.idle_chunks, t.idle_threshold, limit)
+        lengths = n_valid * chunk
+        chunk_mask = jnp.arange(self.n_chunks)[None] < n_valid[:, None]
+        env_success = success_within(success, lengths)
+        conf = self._confidence(rec["log_prob"], chunk_mask)
+        kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
+        pool, s = score_rollouts(self.scoring, state.pool, rec["action"], lengths, conf, task_ids, group_ids,
+                                 kl_steps, state.kl.value, state.epoch, n_groups=t.groups,
+                                 env_success=env_success if self.oracle else None)
+        params, opt_state, diag = self._update(state, rec, chunk_mask, s.advantage, k_upd)
+        n_tok = rec["log_prob"].shape[-1]
+        kl_token = jnp.sum(jnp.where(chunk_mask, rec["kl"], 0.0)) / jnp.maximum(jnp.sum(chunk_mask) * n_tok, 1)
+        kl = state.kl.update(kl_token, self.n_rollouts) if t.adaptive_kl else state.kl
+        present = s.expert_present
+        expert_success = env_success[s.expert_index]
+        metrics = {
+            "train_success": jnp.mean(env_success), "reward": jnp.mean(s.reward),
+            "reward_sim": jnp.mean(s.reward_sim), "reward_std": jnp.std(s.reward),
+            "confidence": jnp.mean(conf), "kl": kl_token, "kl_coef": state.kl.value,
+            "w": jnp.sum(jnp.where(present, s.fusion_w, 0.0)) / jnp.maximum(jnp.sum(present), 1),
+            "sim_local": jnp.mean(s.sim_local), "length": jnp.mean(lengths.astype(jnp.float32)),
+            "expert_success": jnp.sum(jnp.where(present, expert_success, 0.0)) / jnp.maximum(jnp.sum(present), 1),
+            "pool_fill": jnp.mean(pool.valid.astype(jnp.float32)),
+            "advantage_abs": jnp.mean(jnp.abs(s.advantage)), **diag,
+        }
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in
+                                    (s.reward, s.advantage, diag["loss"], diag["grad_norm"])]))
+        metrics["finite"] = finite
+        new = TrainState(params=params, ref_params=state.ref_params, opt_state=opt_state, pool=pool, kl=kl,
+                         rng=rng, epoch=state.epoch + 1)
+        extras = {"confidence": conf, "success": env_success, "task_id": task_ids, "length": lengths,
+                  "expert_index": s.expert_index, "expert_present": present, "actions": rec["action"],
+                  "reward": s.reward, "advantage": s.advantage}
+        return new, metrics, extras
