@@ -10,11 +10,19 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 
 def _abstract(tree):
     return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+def _uncommitted(tree):
+    """Orbax restores arrays committed to a device; jitted functions return uncommitted ones, and jit's
+    cache tells them apart, so restored state would compile the epoch twice. Hand back uncommitted copies."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), tree)
 
 
 def save_policy(path: str, params, meta: dict) -> str:
@@ -42,7 +50,7 @@ def load_policy_meta(path: str) -> dict:
 def load_policy(path: str, like):
     """Parameters saved by ``save_policy``, restored into the structure of ``like`` (e.g. fresh init)."""
     path = os.path.abspath(path)
-    return ocp.StandardCheckpointer().restore(os.path.join(path, "params"), _abstract(like))
+    return _uncommitted(ocp.StandardCheckpointer().restore(os.path.join(path, "params"), _abstract(like)))
 
 
 class TrainCheckpoints:
@@ -65,7 +73,7 @@ class TrainCheckpoints:
         epoch = self.latest() if epoch is None else epoch
         out = self._mgr.restore(epoch, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(like)),
                                                                host=ocp.args.JsonRestore()))
-        return out["state"], out["host"]
+        return _uncommitted(out["state"]), out["host"]
 
     def close(self):
         self._mgr.close()

@@ -15,7 +15,7 @@ import yaml
 
 STAGES = ("demos", "sft", "eval", "ttrl", "pipeline")
 POLICY_KINDS = ("discrete", "flow")
-POLICY_SIZES = ("tiny", "base")
+POLICY_SIZES = ("tiny", "small", "base")
 INIT_SOURCES = ("eval", "random")
 SCHEDULES = ("cosine", "constant")
 

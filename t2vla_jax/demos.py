@@ -139,6 +139,18 @@ def load(path: str) -> dict:
     return data
 
 
+def subset(data: dict, per_task: int) -> dict:
+    """The first ``per_task`` demonstrations of every task (e.g. the 1-shot set from the full one); the
+    action statistics are recomputed from what is kept, as if only it had been collected."""
+    keep = np.concatenate([np.flatnonzero(data["task_id"] == t)[:per_task] for t in np.unique(data["task_id"])])
+    out = {k: v[keep] for k, v in data.items() if k != "meta"}
+    valid = np.arange(out["action"].shape[1])[None] < out["length"][:, None]
+    meta = dict(data["meta"], per_task=per_task, episodes=int(keep.size), subset_of=data["meta"]["per_task"],
+                action_stats=ActionStats.from_actions(out["action"][valid]).to_json())
+    out["meta"] = meta
+    return out
+
+
 def action_stats(data: dict) -> ActionStats:
     return ActionStats.from_json(data["meta"]["action_stats"])
 
@@ -157,4 +169,4 @@ def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: i
     return {"obs": obs, "actions": stats.normalize(actions)}
 
 
-__all__ = ["generate", "save", "load", "action_stats", "sample_batch", "FORMAT"]
+__all__ = ["generate", "save", "load", "subset", "action_stats", "sample_batch", "FORMAT"]

@@ -58,10 +58,11 @@ def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = Tru
 
 
 def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_decay: float, warmup: int,
-          log_every: int, seed: int, augment: bool = True, on_log=None, params=None):
+          log_every: int, seed: int, augment: bool = True, on_log=None, on_params=None, params=None):
     """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)).
 
-    ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress).
+    ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress);
+    ``on_params(step, params)`` too, and training stops early if it returns True (calibration).
     """
     stats = demos_lib.action_stats(data)
     dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length")}
@@ -90,4 +91,6 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
         done += n
         if on_log is not None:
             on_log(done, float(loss.mean()), n / max(time.time() - t0, 1e-9))
+        if on_params is not None and on_params(done, state.params):
+            break
     return state.params, (np.concatenate(losses) if losses else np.zeros((0,)))

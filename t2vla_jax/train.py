@@ -1,63 +1,369 @@
-"""Entry point: ``python -m t2vla_jax.train``.
+"""The single entrypoint: ``python -m t2vla_jax.train [--config FILE] [key.sub=value ...]``.
 
-The MJX suites (envs/) and the policies (t2vla_jax/policies/) exist; demonstrations, SFT and the
-test-time RL trainer arrive with issues 4-5. Until then the main job
-runs the T²VLA scoring core (confidence -> local experts -> pool -> DTW hybrid reward -> GRPO advantages)
-once on synthetic rollouts, so that a fresh install shows the core working end to end, and says plainly
-that the full pipeline is not implemented yet.
+Stages (config field ``stage``):
+  demos     scripted-expert demonstrations -> <run_dir>/demos.npz (+ demos.json)
+  sft       behaviour cloning on them -> <run_dir>/sft (Orbax params + policy.json), loss curve
+  eval      the policy at ttrl.base (default <run_dir>/sft) on every task's fixed initial states
+  ttrl      T²VLA test-time RL from that policy: metrics, evaluations, checkpoints, plots, videos
+  pipeline  demos -> sft -> ttrl (which evaluates before and after), then a before/after table
+
+The default config runs the whole pipeline on two goal-suite tasks at CPU-sized shapes in a few minutes.
+Everything a run writes goes to ``run_dir``: config.yaml, *.jsonl, tb/, eval/, plots/, videos/,
+checkpoints/. ``resume=true`` continues a killed ttrl run from its last checkpoint.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
+import time
 
 import t2vla_jax  # noqa: F401  (JAX set-up first)
 
+DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "default.yaml")
 
-def _core_demo(seed: int) -> None:
-    import jax
+
+class RunStopped(RuntimeError):
+    """The run stopped on a non-finite value; the last good checkpoint is kept."""
+
+
+# -------------------------------------------------------------------------------------------------
+def _say(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _env(cfg):
+    from envs.env import make_suite
+
+    env, _ = make_suite(cfg.env.suite, image_size=cfg.env.image_size, tasks=cfg.env.tasks)
+    return env
+
+
+def _obs_spec(cfg):
     import jax.numpy as jnp
+
+    from envs.tokenizer import MAX_TOKENS
+
+    s = cfg.env.image_size
+    return {"image": ((s, s, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((MAX_TOKENS,), jnp.int32)}
+
+
+def _progress(cfg, total, desc):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not cfg.progress, dynamic_ncols=True, file=sys.stdout)
+
+
+# -------------------------------------------------------------------------------------------------
+def run_demos(cfg, env=None) -> dict:
+    from t2vla_jax import demos
+
+    env = env or _env(cfg)
+    meta_want = {"suite": env.suite.name, "tasks": list(env.suite.task_names), "seed": cfg.seed,
+                 "per_task": cfg.demos.per_task, "image_size": cfg.env.image_size, "hold_steps": cfg.demos.hold_steps}
+    path = cfg.demos_path
+    if os.path.exists(path):
+        data = demos.load(path)
+        if all(data["meta"].get(k) == v for k, v in meta_want.items()) and (
+                cfg.env.max_steps is None or data["meta"]["n_steps"] <= cfg.env.max_steps):
+            _say(f"[demos] reusing {path} ({data['meta']['episodes']} episodes)")
+            return data
+    t0 = time.time()
+    _say(f"[demos] {cfg.demos.per_task} per task x {env.n_tasks} tasks of {env.suite.name!r} (seed {cfg.seed}) ...")
+    data = demos.generate(env, cfg.demos.per_task, cfg.seed, hold_steps=cfg.demos.hold_steps,
+                          max_steps=cfg.env.max_steps, keep_failed=cfg.demos.keep_failed, progress=cfg.progress)
+    demos.save(data, path)
+    m = data["meta"]
+    _say(f"[demos] wrote {path}: {m['episodes']} episodes ({m['attempts']} attempted, missing {m['missing']}), "
+         f"mean length {m['mean_length']:.0f} steps, {time.time() - t0:.0f} s")
+    return data
+
+
+def run_sft(cfg, data=None):
     import numpy as np
 
-    from t2vla_jax.confidence import discrete_confidence
-    from t2vla_jax.experts import ExpertPool
-    from t2vla_jax.scoring import ScoringConfig, score_rollouts
+    from t2vla_jax import checkpoint, demos, plots, sft
+    from t2vla_jax.policies import make_policy
+    from t2vla_jax.runlog import MetricsLog
 
-    n_tasks, group, t_max, a_dim = 2, 4, 24, 7
-    n = n_tasks * group
-    key = jax.random.PRNGKey(seed)
-    k1, k2, k3 = jax.random.split(key, 3)
-    task = jnp.repeat(jnp.arange(n_tasks), group)
-    lengths = jax.random.randint(k1, (n,), t_max // 2, t_max + 1)
-    # Synthetic rollouts: a shared reach per task plus noise; the noisier ones are less "confident".
-    base = jnp.sin(jnp.linspace(0, 3, t_max))[None, :, None] * (1 + jnp.arange(a_dim))[None, None, :] / a_dim
-    noise = jax.random.uniform(k2, (n, 1, 1), minval=0.0, maxval=0.5)
-    actions = base + noise * jax.random.normal(k3, (n, t_max, a_dim))
-    token_logp = -noise[:, :, 0] * jnp.ones((n, t_max)) * 4.0
-    step_mask = jnp.arange(t_max)[None] < lengths[:, None]
-    conf = jax.vmap(discrete_confidence)(token_logp, step_mask)
-    pool = ExpertPool.empty(n_tasks, 5, t_max, a_dim)
-    pool, s = score_rollouts(ScoringConfig(), pool, actions, lengths, conf, task, task,
-                             jnp.zeros((n, t_max)), 0.02, 0, n_groups=n_tasks)
-    idx, reward, adv = s.expert_index, s.reward, s.advantage
-    print(f"{'rollout':>7} {'task':>4} {'len':>4} {'conf':>7} {'reward':>7} {'adv':>6}")
-    for i in range(n):
-        star = " <- local expert" if int(idx[task[i]]) == i else ""
-        print(f"{i:7d} {int(task[i]):4d} {int(lengths[i]):4d} {float(conf[i]):7.3f} {float(reward[i]):7.3f} "
-              f"{float(adv[i]):6.2f}{star}")
-    assert np.isfinite(np.asarray(adv)).all()
+    data = data if data is not None else demos.load(cfg.demos_path)
+    policy = make_policy(cfg.policy)
+    s = cfg.sft
+    log = MetricsLog(os.path.join(cfg.run_dir, "sft_metrics.jsonl"), os.path.join(cfg.run_dir, "tb", "sft"), key="step")
+    bar = _progress(cfg, s.steps, "sft")
+    t0 = time.time()
+
+    def on_log(step, loss, rate):
+        log.write({"step": step, "loss": loss, "steps_per_s": rate}, step=step, prefix="sft/")
+        bar.update(step - bar.n)
+        bar.set_postfix(loss=f"{loss:.4f}", rate=f"{rate:.0f}/s")
+
+    params, losses = sft.train(policy, data, steps=s.steps, batch_size=s.batch_size, lr=s.lr,
+                               weight_decay=s.weight_decay, warmup=s.warmup, log_every=s.log_every,
+                               seed=cfg.seed, on_log=on_log)
+    bar.close()
+    log.close()
+    meta = {"policy": cfg.to_dict()["policy"], "action_stats": data["meta"]["action_stats"],
+            "suite": data["meta"]["suite"], "tasks": data["meta"]["tasks"], "image_size": cfg.env.image_size,
+            "demos": {k: data["meta"][k] for k in ("per_task", "seed", "episodes")}, "sft": cfg.to_dict()["sft"],
+            "final_loss": float(np.mean(losses[-max(1, len(losses) // 20):])) if len(losses) else None}
+    checkpoint.save_policy(cfg.sft_dir, params, meta)
+    os.makedirs(os.path.join(cfg.run_dir, "plots"), exist_ok=True)
+    if len(losses):
+        plots.loss_curve(losses, os.path.join(cfg.run_dir, "plots", "sft_loss.png"),
+                         f"SFT loss ({cfg.policy.kind}, {data['meta']['per_task']} demos/task)")
+    _say(f"[sft] {s.steps} steps in {time.time() - t0:.0f} s, final loss {meta['final_loss']}; saved {cfg.sft_dir}")
+    return params
+
+
+def load_base(cfg, policy):
+    """The base policy's parameters and action statistics from ``cfg.base_dir``, checked against cfg."""
+    import jax
+
+    from t2vla_jax import checkpoint
+    from t2vla_jax.actions import ActionStats
+
+    meta = checkpoint.load_policy_meta(cfg.base_dir)
+    want = cfg.to_dict()["policy"]
+    diff = {k: (meta["policy"].get(k), v) for k, v in want.items() if meta["policy"].get(k) != v}
+    # Fields that do not change the parameters may differ (e.g. the flow noise level used for RL).
+    diff = {k: v for k, v in diff.items() if k not in ("noise_level",)}
+    if diff:
+        raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
+                         f"(field: (base, config)): {diff}")
+    like = policy.init(jax.random.PRNGKey(0), _obs_spec(cfg))
+    return checkpoint.load_policy(cfg.base_dir, like), ActionStats.from_json(meta["action_stats"]), meta
+
+
+def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, videos: bool = True) -> dict:
+    """Evaluate and write eval/<tag>.json and .md (and a GIF of some episodes); returns the summary."""
+    import numpy as np
+
+    from t2vla_jax import evaluate
+
+    n_videos = cfg.eval.videos if videos else 0
+    if evaluator is None:
+        evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
+                                            n_videos=cfg.eval.videos)
+    t0 = time.time()
+    success, first, qpos = evaluator(params)
+    success = np.asarray(success)
+    summary = evaluate.summarize(success, list(env.suite.task_names), cfg.eval.inits, env.suite.name)
+    summary["tag"], summary["eval_s"] = tag, round(time.time() - t0, 2)
+    out = os.path.join(cfg.run_dir, "eval")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, f"{tag}.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    with open(os.path.join(out, f"{tag}.md"), "w") as f:
+        f.write(evaluate.markdown_table(summary, f"{tag}: {cfg.policy.kind} policy on {env.suite.name}") + "\n")
+    if n_videos and qpos is not None:
+        _videos(cfg, env, np.asarray(qpos), np.asarray(first)[[t * cfg.eval.inits for t in range(env.n_tasks)][:n_videos]],
+                success[[t * cfg.eval.inits for t in range(env.n_tasks)][:n_videos]], tag)
+    return summary
+
+
+def _videos(cfg, env, qpos, first, success, tag, stride: int = 2):
+    import numpy as np
+
+    from envs.render import grid_frames, render_qpos, save_gif
+
+    q = np.swapaxes(qpos[:, ::stride], 0, 1)  # (T, B, nq)
+    steps = np.arange(q.shape[0])[:, None] * stride
+    labels = (steps >= first[None]) & success[None]
+    frames = grid_frames(render_qpos(env, q, cfg.eval.video_size), labels=labels)
+    out = os.path.join(cfg.run_dir, "videos")
+    os.makedirs(out, exist_ok=True)
+    save_gif(frames, os.path.join(out, f"{tag}.gif"), fps=10)
+
+
+def run_eval(cfg):
+    from t2vla_jax.policies import make_policy
+
+    env = _env(cfg)
+    policy = make_policy(cfg.policy)
+    params, stats, _ = load_base(cfg, policy)
+    s = evaluate_policy(cfg, env, policy, stats, params, "base")
+    _say(_table_line("base", s))
+    from t2vla_jax.evaluate import markdown_table
+
+    _say(markdown_table(s))
+    return s
+
+
+def _table_line(tag, s):
+    o = s["overall"]
+    return (f"[eval] {tag}: {100 * o['rate']:.1f}% ({o['successes']}/{o['episodes']}, 95% CI "
+            f"[{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}]) in {s['eval_s']:.0f} s")
+
+
+# -------------------------------------------------------------------------------------------------
+def run_ttrl(cfg):
+    import jax
+    import numpy as np
+
+    from t2vla_jax import evaluate, plots, ttrl
+    from t2vla_jax.checkpoint import TrainCheckpoints
+    from t2vla_jax.policies import make_policy
+    from t2vla_jax.runlog import MetricsLog, read_jsonl
+
+    env = _env(cfg)
+    policy = make_policy(cfg.policy)
+    params, stats, _ = load_base(cfg, policy)
+    mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
+    trainer = ttrl.Trainer(cfg, env, policy, stats, mesh=mesh)
+    state = trainer.init_state(params, cfg.seed)
+    ckpts = TrainCheckpoints(os.path.join(cfg.run_dir, "checkpoints"), keep=cfg.ttrl.keep_checkpoints)
+    host = {"evals": []}
+    start = 0
+    if cfg.resume and ckpts.latest() is not None:
+        state, host = ckpts.restore(state)
+        start = int(state.epoch)
+        _say(f"[ttrl] resumed from epoch {start} ({ckpts.directory})")
+    elif cfg.resume:
+        _say("[ttrl] resume=true but no checkpoint yet: starting from the base policy")
+    log = MetricsLog(os.path.join(cfg.run_dir, "metrics.jsonl"), os.path.join(cfg.run_dir, "tb", "ttrl"),
+                     keep_until=start if cfg.resume else None)
+    plot_dir = os.path.join(cfg.run_dir, "plots")
+    os.makedirs(plot_dir, exist_ok=True)
+    evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
+                                        n_videos=cfg.eval.videos)
+    epochs = cfg.ttrl.epochs
+    every = cfg.eval.every
+
+    def do_eval(epoch, st):
+        tag = f"epoch_{epoch:04d}"
+        videos = epoch in (0, epochs)
+        s = evaluate_policy(cfg, env, policy, stats, st.params, tag, evaluator, videos=videos)
+        host["evals"] = [e for e in host["evals"] if e["epoch"] != epoch] + [
+            {"epoch": epoch, "success": s["overall"]["rate"], "ci95": s["overall"]["ci95"]}]
+        log.write({"epoch": epoch, "eval_success": s["overall"]["rate"]}, step=epoch, prefix="eval/")
+        return s
+
+    if start == 0:
+        before = do_eval(0, state)
+        _say(_table_line("before (epoch 0)", before))
+    bar = _progress(cfg, epochs, f"ttrl {cfg.reward.mode}")
+    bar.update(start)
+    scatter = {"confidence": [], "success": []}
+    t_compile = None
+    for epoch in range(start, epochs):
+        t0 = time.time()
+        new_state, metrics, extras = trainer.epoch(state, 0)
+        metrics = jax.device_get(metrics)
+        dt = time.time() - t0
+        if t_compile is None:
+            t_compile = dt
+        if not bool(metrics["finite"]):
+            bar.close()
+            last = ckpts.latest()
+            log.close()
+            raise RunStopped(f"non-finite reward, advantage, loss or gradient at epoch {epoch}: the run stopped "
+                             f"without saving it; the last good checkpoint is "
+                             f"{'epoch ' + str(last) if last is not None else 'none (the base policy)'} in "
+                             f"{ckpts.directory}")
+        state = new_state
+        row = {"epoch": epoch + 1, **{k: float(v) for k, v in metrics.items() if k != "finite"}, "epoch_s": dt}
+        log.write(row, step=epoch + 1, prefix="train/")
+        if epoch == start or epoch + 1 == epochs:
+            ex = jax.device_get(extras)
+            plots.trajectory_projection(ex["actions"], ex["length"], ex["task_id"], ex["success"],
+                                        ex["expert_index"], ex["expert_present"],
+                                        os.path.join(plot_dir, f"trajectories_epoch_{epoch + 1:04d}.png"))
+        if epoch < start + 5:  # the (near-)base policy's rollouts for the confidence-vs-success scatter
+            scatter["confidence"] += np.asarray(extras["confidence"]).tolist()
+            scatter["success"] += np.asarray(extras["success"]).tolist()
+        ev = host["evals"][-1]["success"] if host["evals"] else float("nan")
+        if (every and (epoch + 1) % every == 0) or epoch + 1 == epochs:
+            ev = do_eval(epoch + 1, state)["overall"]["rate"]
+        if (epoch + 1) % cfg.ttrl.checkpoint_every == 0 or epoch + 1 == epochs:
+            ckpts.save(epoch + 1, state, host)
+        bar.update(1)
+        bar.set_postfix(train=f"{metrics['train_success']:.2f}", r=f"{metrics['reward']:.3f}",
+                        c=f"{metrics['confidence']:.2f}", eval=f"{ev:.2f}", s=f"{dt:.1f}")
+    bar.close()
+    log.close()
+    ckpts.close()
+    rows = [r for r in read_jsonl(os.path.join(cfg.run_dir, "metrics.jsonl")) if "reward" in r]
+    plots.learning_curves(rows, host["evals"], os.path.join(plot_dir, "learning_curves.png"))
+    r = float("nan")
+    if scatter["confidence"]:
+        r = plots.confidence_scatter(scatter["confidence"], scatter["success"],
+                                     os.path.join(plot_dir, "confidence_vs_success.png"), "early rollouts:")
+        with open(os.path.join(cfg.run_dir, "confidence_vs_success.json"), "w") as f:
+            json.dump({"r": r, **scatter}, f)
+    result = {"before": host["evals"][0] if host["evals"] else None, "after": host["evals"][-1] if host["evals"] else None,
+              "confidence_success_r": r, "first_epoch_s": t_compile, "epochs": epochs, "mode": cfg.reward.mode}
+    with open(os.path.join(cfg.run_dir, "result.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    _say(_before_after(cfg, host["evals"], r))
+    return state, result
+
+
+def _before_after(cfg, evals, r) -> str:
+    import math
+
+    if not evals:
+        return "[ttrl] no evaluation was run"
+    b, a = evals[0], evals[-1]
+    lines = [f"\n{cfg.policy.kind} policy, {cfg.env.suite} ({len(cfg.env.tasks or []) or 'all'} tasks), "
+             f"reward {cfg.reward.mode}, {cfg.ttrl.epochs} epochs:",
+             "| | epoch | eval success | 95% CI |", "| --- | ---: | ---: | --- |"]
+    for name, e in (("before", b), ("after", a)):
+        lines.append(f"| {name} | {e['epoch']} | {100 * e['success']:.1f}% | "
+                     f"[{100 * e['ci95'][0]:.1f}, {100 * e['ci95'][1]:.1f}] |")
+    if not math.isnan(r):
+        lines.append(f"confidence-vs-success correlation of the early rollouts: r = {r:.2f}")
+    return "\n".join(lines)
+
+
+# -------------------------------------------------------------------------------------------------
+def run(cfg):
+    from t2vla_jax.config import dump
+
+    os.makedirs(cfg.run_dir, exist_ok=True)
+    dump(cfg, os.path.join(cfg.run_dir, "config.yaml"))
+    t0 = time.time()
+    if cfg.stage == "demos":
+        run_demos(cfg)
+    elif cfg.stage == "sft":
+        run_sft(cfg)
+    elif cfg.stage == "eval":
+        run_eval(cfg)
+    elif cfg.stage == "ttrl":
+        run_ttrl(cfg)
+    else:
+        env = _env(cfg)
+        data = run_demos(cfg, env)
+        run_sft(cfg, data)
+        run_ttrl(cfg)
+    _say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
 
 
 def main(argv: list[str] | None = None) -> int:
+    from t2vla_jax.config import ConfigError, describe, load_config
+
     p = argparse.ArgumentParser(prog="python -m t2vla_jax.train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seed", type=int, default=0)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="config fields (override any with key.sub=value):\n" + describe())
+    p.add_argument("--config", default=None, help=f"YAML config (default: {os.path.relpath(DEFAULT_CONFIG)})")
+    p.add_argument("overrides", nargs="*", help="key.sub=value overrides, applied after the file")
     args = p.parse_args(argv)
-    print("t2vla-jax: the demos / sft / eval / ttrl stages are not yet implemented (the MJX suites and the")
-    print("policies exist; demonstrations, SFT and the trainer are issues 4-5). Running the T²VLA scoring core")
-    print("on synthetic rollouts:\n")
-    _core_demo(args.seed)
+    path = args.config or (DEFAULT_CONFIG if os.path.exists(DEFAULT_CONFIG) else None)
+    try:
+        cfg = load_config(path, args.overrides)
+    except ConfigError as e:
+        print(f"config error: {e}", file=sys.stderr)
+        return 2
+    try:
+        run(cfg)
+    except RunStopped as e:
+        print(f"run stopped: {e}", file=sys.stderr)
+        return 3
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

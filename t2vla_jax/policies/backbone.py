@@ -11,6 +11,7 @@ import jax.numpy as jnp
 SIZES = {
     # width, transformer layers, heads, conv channels
     "tiny": dict(width=32, layers=1, heads=2, channels=(8, 16)),
+    "small": dict(width=128, layers=2, heads=4, channels=(16, 32, 64)),
     "base": dict(width=256, layers=6, heads=8, channels=(32, 64, 128)),
 }
 

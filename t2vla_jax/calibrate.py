@@ -1,0 +1,153 @@
+"""Make the base policies that test-time RL starts from, in the paper's three regimes, for each suite:
+
+  discrete_full   discrete policy, 50 demonstrations per task     target 80-92% (paper OpenVLA-OFT: 86-95%)
+  flow_fewshot    flow policy, ``--fewshot`` demonstrations/task   target 50-65% (paper pi0 few-shot: 50-65%)
+  discrete_1shot  discrete policy, 1 demonstration per task       target 20-65% (paper: 17-64%)
+
+``python -m t2vla_jax.calibrate --suites spatial object --out bases``. One dataset of 50 demonstrations
+per task is generated per suite (seed ``--seed``); the smaller sets are its first k per task. Each regime
+trains with SFT and is evaluated every ``--eval-every`` steps on the suite's fixed evaluation states; the
+SFT budget (number of steps) is *calibrated*: the first evaluated checkpoint inside the target band is kept,
+else the one closest to it. (This selects the budget on the evaluation states, which is what "calibrate
+the base" means here; the T²VLA runs that start from a base never see success.) Every kept base is saved
+with ``checkpoint.save_policy`` under ``OUT/<suite>_<regime>`` with its evaluation table and the whole
+success-vs-steps curve in ``calibration.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import t2vla_jax  # noqa: F401  (JAX set-up first)
+
+REGIMES = {
+    "discrete_full": dict(kind="discrete", per_task=50, band=(0.80, 0.92)),
+    "flow_fewshot": dict(kind="flow", per_task=None, band=(0.50, 0.65)),
+    "discrete_1shot": dict(kind="discrete", per_task=1, band=(0.20, 0.65)),
+}
+
+
+def _pick(curve, band):
+    lo, hi = band
+    inside = [c for c in curve if lo <= c["success"] <= hi]
+    if inside:
+        return inside[0]
+    centre = (lo + hi) / 2
+    return min(curve, key=lambda c: (min(abs(c["success"] - lo), abs(c["success"] - hi)), abs(c["success"] - centre)))
+
+
+def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
+                    deadline, log):
+    import jax
+    import numpy as np
+
+    from envs.env import make_suite
+    from t2vla_jax import checkpoint, demos, evaluate, sft
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.policies import make_policy
+
+    env, _ = make_suite(suite, tasks=tasks)
+    t0 = time.time()
+    full = demos.generate(env, full_demos, seed)
+    log(f"{suite}: {full['meta']['episodes']} demos in {time.time() - t0:.0f} s")
+    results = {}
+    for name in regimes:
+        if time.time() > deadline:
+            log(f"{suite}/{name}: skipped (time budget)")
+            continue
+        spec = REGIMES[name]
+        per_task = min(spec["per_task"] or fewshot, full_demos)
+        data = demos.subset(full, per_task)
+        pcfg = PolicyConfig(kind=spec["kind"], size=size)
+        policy = make_policy(pcfg)
+        stats = demos.action_stats(data)
+        evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=inits)
+        curve = []
+        t1 = time.time()
+
+        def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluator=evaluator):
+            success = np.asarray(evaluator(params)[0])
+            curve.append({"steps": step, "success": float(success.mean()),
+                          "params": jax.tree_util.tree_map(np.asarray, params), "per_episode": success})
+            log(f"{suite}/{name}: {step} steps, success {success.mean():.3f} ({time.time() - t1:.0f} s)")
+            above = success.mean() > spec["band"][1] and len(curve) >= 2
+            return above or time.time() > deadline  # above the band: more training only moves away from it
+
+        sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
+                  log_every=eval_every, seed=seed, on_params=on_params)
+        if not curve:
+            continue
+        best = _pick(curve, spec["band"])
+        summary = evaluate.summarize(best["per_episode"], list(env.suite.task_names), inits, suite)
+        meta = {"policy": vars(pcfg), "action_stats": stats.to_json(), "suite": suite,
+                "tasks": list(env.suite.task_names), "image_size": env.image_size,
+                "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"]},
+                "sft": {"steps": best["steps"], "batch_size": batch_size, "lr": lr}, "regime": name,
+                "band": spec["band"]}
+        path = os.path.join(out, f"{suite}_{name}")
+        checkpoint.save_policy(path, best["params"], meta)
+        with open(os.path.join(path, "eval.json"), "w") as f:
+            json.dump(summary, f, indent=1)
+        with open(os.path.join(path, "eval.md"), "w") as f:
+            f.write(evaluate.markdown_table(summary, f"{suite} {name} ({best['steps']} SFT steps)") + "\n")
+        calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode")} for c in curve]
+        with open(os.path.join(path, "calibration.json"), "w") as f:
+            json.dump({"chosen_steps": best["steps"], "curve": calib, "band": spec["band"]}, f, indent=1)
+        results[name] = {"steps": best["steps"], "success": best["success"], "ci95": summary["overall"]["ci95"],
+                         "per_task": per_task, "curve": calib}
+        jax.clear_caches()
+    return results
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suites", nargs="+", default=["spatial", "object", "goal", "long"])
+    p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
+    p.add_argument("--out", default="bases")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="small")
+    p.add_argument("--fewshot", type=int, default=5)
+    p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
+    p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
+    p.add_argument("--max-steps", type=int, default=4000)
+    p.add_argument("--eval-every", type=int, default=500)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--inits", type=int, default=50)
+    p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
+    args = p.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    deadline = time.time() + args.budget_s
+    log_path = os.path.join(args.out, "calibration.log")
+
+    def log(msg):
+        print(msg, flush=True)
+        with open(log_path, "a") as f:
+            f.write(msg + "\n")
+
+    import jax
+
+    log(f"devices: {jax.devices()}")
+    table = {}
+    for suite in args.suites:
+        if time.time() > deadline:
+            break
+        table[suite] = calibrate_suite(suite, args.regimes, args.out, seed=args.seed, full_demos=args.full_demos,
+                                       tasks=args.tasks, size=args.size,
+                                       fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
+                                       batch_size=args.batch_size, lr=args.lr, inits=args.inits,
+                                       deadline=deadline, log=log)
+        with open(os.path.join(args.out, "bases.json"), "a") as f:
+            f.write(json.dumps({suite: table[suite]}) + "\n")
+    print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'success':>8}  95% CI")
+    for suite, res in table.items():
+        for name, r in res.items():
+            print(f"{suite:8} {name:15} {r['per_task']:10d} {r['steps']:9d} {100 * r['success']:7.1f}%  "
+                  f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+"""Figures of a run (matplotlib, Agg): learning curves, the confidence-vs-success scatter (paper Fig. 3),
+trajectory projections with the elected expert (Appendix I) and the SFT loss curve."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
+    """rows: per-epoch metrics (``epoch`` + scalars); evals: {epoch, success} from periodic evaluation."""
+    ep = np.asarray([r["epoch"] for r in rows])
+    panels = [("train_success", "train-rollout success (monitoring)"), ("reward", "proxy reward"),
+              ("confidence", "confidence c"), ("kl", "KL to SFT (per token)"), ("w", "fusion weight w"),
+              ("length", "effective horizon (steps)")]
+    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
+    axes = axes.ravel()
+    ax = axes[0]
+    if evals:
+        ax.plot([e["epoch"] for e in evals], [100 * e["success"] for e in evals], "o-", color="C3")
+    ax.set_title("eval success (%)")
+    ax.set_xlabel("epoch")
+    for ax, (key, title) in zip(axes[1:], panels):
+        if rows and key in rows[0]:
+            ax.plot(ep, [r[key] for r in rows], lw=1.2)
+        ax.set_title(title)
+        ax.set_xlabel("epoch")
+    ax = axes[len(panels) + 1]
+    if rows:
+        ax.plot(ep, [r["kl_coef"] for r in rows])
+    ax.set_title("KL coefficient beta")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def pearson_r(x, y) -> float:
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.size < 2 or x.std() == 0 or y.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def confidence_scatter(conf, success, path: str, title: str = "") -> float:
+    """Confidence vs success (jittered) with the success rate per confidence decile; returns r."""
+    conf, success = np.asarray(conf, float), np.asarray(success, bool)
+    r = pearson_r(conf, success)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    jitter = np.random.default_rng(0).uniform(-0.06, 0.06, conf.shape)
+    ax.scatter(conf, success + jitter, s=6, alpha=0.35, c=np.where(success, "C2", "C3"))
+    if conf.size >= 10:
+        edges = np.quantile(conf, np.linspace(0, 1, 11))
+        idx = np.clip(np.searchsorted(edges, conf, side="right") - 1, 0, 9)
+        centres = [conf[idx == b].mean() for b in range(10) if np.any(idx == b)]
+        rates = [success[idx == b].mean() for b in range(10) if np.any(idx == b)]
+        ax.plot(centres, rates, "k.-", label="success rate per decile")
+        ax.legend(loc="center right")
+    ax.set_xlabel("confidence c (mean log-prob)")
+    ax.set_ylabel("success")
+    ax.set_title(f"{title} r = {r:.2f} (n = {conf.size})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return r
+
+
+def trajectory_projection(actions, lengths, task_ids, success, expert_index, expert_present, path: str,
+                          max_tasks: int = 4) -> str:
+    """Each task's rollouts of one epoch projected onto the first principal axis of their actions over
+    time (Appendix I style); the elected local expert is drawn thick, successes green, failures red."""
+    actions, lengths, task_ids = np.asarray(actions), np.asarray(lengths), np.asarray(task_ids)
+    tasks = [t for t in np.unique(task_ids) if expert_present[t]][:max_tasks]
+    fig, axes = plt.subplots(1, max(len(tasks), 1), figsize=(4.5 * max(len(tasks), 1), 3.4), squeeze=False)
+    for ax, t in zip(axes[0], tasks):
+        members = np.flatnonzero(task_ids == t)
+        pts = np.concatenate([actions[i, :lengths[i]] for i in members])
+        mean = pts.mean(0)
+        _, _, vt = np.linalg.svd(pts - mean, full_matrices=False)
+        axis = vt[0]
+        for i in members:
+            proj = (actions[i, :lengths[i]] - mean) @ axis
+            is_exp = i == expert_index[t]
+            ax.plot(np.cumsum(proj), color="C2" if success[i] else "C3", lw=3 if is_exp else 0.8,
+                    alpha=1.0 if is_exp else 0.5, label="elected expert" if is_exp else None)
+        ax.set_title(f"task {t}")
+        ax.set_xlabel("step")
+        ax.set_ylabel("cumulative action on PC1")
+        ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def loss_curve(losses, path: str, title: str = "SFT loss") -> str:
+    losses = np.asarray(losses)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(losses, lw=0.5, alpha=0.4)
+    if losses.size >= 20:
+        k = max(losses.size // 50, 1)
+        smooth = np.convolve(losses, np.ones(k) / k, mode="valid")
+        ax.plot(np.arange(k - 1, losses.size), smooth, lw=1.5)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
