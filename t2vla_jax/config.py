@@ -154,8 +154,18 @@ def _merge(obj, data: dict, prefix: str = ""):
         if dataclasses.is_dataclass(current):
             _merge(current, value, f"{name}.")
         else:
-            setattr(obj, key, value)
+            setattr(obj, key, _coerce_number(value))
     return obj
+
+
+def _coerce_number(value):
+    """YAML 1.1 reads ``1e-5`` (no dot) as a string; take it as the number it means."""
+    if isinstance(value, str):
+        try:
+            return float(value) if any(c in value.lower() for c in ".e") else int(value)
+        except ValueError:
+            return value
+    return value
 
 
 def parse_override(item: str) -> dict:
@@ -177,15 +187,28 @@ def load_config(path: str | None = None, overrides: list[str] | tuple = ()) -> C
     """Defaults, then the YAML file, then the overrides; validated."""
     cfg = Config()
     if path is not None:
-        if not os.path.exists(path):
-            raise ConfigError(f"config file {path!r} does not exist")
-        with open(path) as f:
-            data = yaml.safe_load(f) or {}
-        _merge(cfg, data)
+        for data in _file_chain(path):
+            _merge(cfg, data)
     for item in overrides:
         _merge(cfg, parse_override(item))
     validate(cfg)
     return cfg
+
+
+def _file_chain(path: str, depth: int = 0) -> list[dict]:
+    """The file's mapping, preceded by those it ``inherit``s (a path relative to the file)."""
+    if not os.path.exists(path):
+        raise ConfigError(f"config file {path!r} does not exist")
+    if depth > 8:
+        raise ConfigError(f"config {path!r}: 'inherit' chain is too deep (a cycle?)")
+    with open(path) as f:
+        data = yaml.safe_load(f) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path!r} must hold a mapping")
+    parent = data.pop("inherit", None)
+    if parent is None:
+        return [data]
+    return _file_chain(os.path.join(os.path.dirname(path), parent), depth + 1) + [data]
 
 
 def from_dict(data: dict) -> Config:

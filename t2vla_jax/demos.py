@@ -55,6 +55,17 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int):
     return traj
 
 
+_RUNNERS: dict = {}
+
+
+def _runner(env: ManipulationEnv, n_steps: int):
+    """One jitted batch of episodes per (env, n_steps), reused across calls (compiling it takes ~40 s on CPU)."""
+    key = (id(env), n_steps)
+    if key not in _RUNNERS:
+        _RUNNERS[key] = (env, jax.jit(jax.vmap(lambda k, t: _episode(env, k, t, n_steps))))
+    return _RUNNERS[key][1]
+
+
 def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int = 16,
              max_steps: int | None = None, batch: int = 512, keep_failed: bool = False,
              progress: bool = False) -> dict:
@@ -70,7 +81,7 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
     n_tasks = env.n_tasks
     total = n_tasks * per_task
     size = min(batch, total + max(1, total // 8))  # a little spare for failures
-    run = jax.jit(jax.vmap(lambda k, t: _episode(env, k, t, n_steps)))
+    run = _runner(env, n_steps)
     kept: dict[int, list] = {t: [] for t in range(n_tasks)}
     key = jax.random.PRNGKey(seed)
     attempts = 0

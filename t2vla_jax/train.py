@@ -66,8 +66,11 @@ def run_demos(cfg, env=None) -> dict:
     path = cfg.demos_path
     if os.path.exists(path):
         data = demos.load(path)
-        if all(data["meta"].get(k) == v for k, v in meta_want.items()) and (
-                cfg.env.max_steps is None or data["meta"]["n_steps"] <= cfg.env.max_steps):
+        same = all(data["meta"].get(k) == v for k, v in meta_want.items() if k != "per_task")
+        steps_ok = cfg.env.max_steps is None or data["meta"]["n_steps"] <= cfg.env.max_steps
+        if same and steps_ok and data["meta"]["per_task"] >= cfg.demos.per_task:
+            if data["meta"]["per_task"] > cfg.demos.per_task:
+                data = demos.subset(data, cfg.demos.per_task)
             _say(f"[demos] reusing {path} ({data['meta']['episodes']} episodes)")
             return data
     t0 = time.time()
@@ -88,7 +91,10 @@ def run_sft(cfg, data=None):
     from t2vla_jax.policies import make_policy
     from t2vla_jax.runlog import MetricsLog
 
-    data = data if data is not None else demos.load(cfg.demos_path)
+    if data is None:
+        data = demos.load(cfg.demos_path)
+        if data["meta"]["per_task"] > cfg.demos.per_task:
+            data = demos.subset(data, cfg.demos.per_task)
     policy = make_policy(cfg.policy)
     s = cfg.sft
     log = MetricsLog(os.path.join(cfg.run_dir, "sft_metrics.jsonl"), os.path.join(cfg.run_dir, "tb", "sft"), key="step")
@@ -274,6 +280,9 @@ def run_ttrl(cfg):
         if epoch < start + 5:  # the (near-)base policy's rollouts for the confidence-vs-success scatter
             scatter["confidence"] += np.asarray(extras["confidence"]).tolist()
             scatter["success"] += np.asarray(extras["success"]).tolist()
+            with open(os.path.join(cfg.run_dir, "confidence_vs_success.json"), "w") as f:
+                json.dump({"r": plots.pearson_r(scatter["confidence"], scatter["success"]),
+                           "epochs": [start + 1, epoch + 1], **scatter}, f)
         ev = host["evals"][-1]["success"] if host["evals"] else float("nan")
         if (every and (epoch + 1) % every == 0) or epoch + 1 == epochs:
             ev = do_eval(epoch + 1, state)["overall"]["rate"]
@@ -291,8 +300,6 @@ def run_ttrl(cfg):
     if scatter["confidence"]:
         r = plots.confidence_scatter(scatter["confidence"], scatter["success"],
                                      os.path.join(plot_dir, "confidence_vs_success.png"), "early rollouts:")
-        with open(os.path.join(cfg.run_dir, "confidence_vs_success.json"), "w") as f:
-            json.dump({"r": r, **scatter}, f)
     result = {"before": host["evals"][0] if host["evals"] else None, "after": host["evals"][-1] if host["evals"] else None,
               "confidence_success_r": r, "first_epoch_s": t_compile, "epochs": epochs, "mode": cfg.reward.mode}
     with open(os.path.join(cfg.run_dir, "result.json"), "w") as f:
@@ -341,6 +348,19 @@ def run(cfg):
     _say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
 
 
+def _compilation_cache() -> None:
+    """Keep compiled XLA programs on disk between runs (MJX functions take ~40 s each to compile on CPU);
+    JAX_COMPILATION_CACHE_DIR overrides the place, T2VLA_NO_COMPILE_CACHE=1 turns it off."""
+    import jax
+
+    if os.environ.get("T2VLA_NO_COMPILE_CACHE") == "1":
+        return
+    path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache",
+                                                                        "t2vla_jax", "jax")
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     from t2vla_jax.config import ConfigError, describe, load_config
 
@@ -356,6 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
+    _compilation_cache()
     try:
         run(cfg)
     except RunStopped as e:

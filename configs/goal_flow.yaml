@@ -1,0 +1,19 @@
+# T²VLA on the goal suite from the few-shot flow-matching base (pi0 settings of the paper: constant
+# lr 5e-6, clip 0.2, grad clip 1.0; exploration by the Flow-SDE noise level instead of a temperature).
+# The base comes from: python -m t2vla_jax.calibrate --suites goal --out bases
+stage: ttrl
+run_dir: runs/goal_flow
+env: {suite: goal}
+policy: {kind: flow, size: small, denoise_steps: 5, noise_level: 0.5}
+demos: {per_task: 5}
+eval: {inits: 50, every: 10, videos: 4}
+ttrl:
+  base: bases/goal_flow_fewshot
+  epochs: 300
+  groups: 16
+  group_size: 8
+  lr: 5.0e-6
+  schedule: constant
+  clip_low: 0.2
+  clip_high: 0.2
+  grad_clip: 1.0

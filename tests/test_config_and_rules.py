@@ -1,0 +1,111 @@
+"""Fast tests (no MJX): config validation and CLI errors, action statistics, horizon rules, Wilson CIs."""
+
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import t2vla_jax  # noqa: F401
+from t2vla_jax.actions import ActionStats
+from t2vla_jax.config import ConfigError, load_config, parse_override
+from t2vla_jax.evaluate import wilson_interval
+from t2vla_jax.rollout import first_success_chunks, robot_stop_chunks, success_within
+
+
+def test_default_config_file_loads():
+    cfg = load_config("configs/default.yaml")
+    assert cfg.stage == "pipeline" and cfg.env.tasks == ["press_button", "open_drawer"]
+
+
+@pytest.mark.parametrize("path", sorted(__import__("glob").glob("configs/*.yaml")))
+def test_every_shipped_config_is_valid(path):
+    load_config(path)
+
+
+@pytest.mark.parametrize("override, field, allowed", [
+    ("reward.mode=dtw_only", "reward.mode", "t2vla"),
+    ("policy.kind=transformer", "policy.kind", "discrete"),
+    ("stage=train", "stage", "pipeline"),
+    ("env.suite=libero", "env.suite", "spatial"),
+    ("reward.fusion=mean", "reward.fusion", "minmax"),
+    ("env.tasks=[fly]", "env.tasks", "press_button"),
+])
+def test_bad_choice_names_field_and_allowed_values(override, field, allowed):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, [override])
+    assert field in str(e.value) and allowed in str(e.value)
+
+
+def test_unknown_field_and_bad_numbers():
+    with pytest.raises(ConfigError, match="unknown config field 'ttrl.epoch'"):
+        load_config(None, ["ttrl.epoch=3"])
+    with pytest.raises(ConfigError, match="ttrl.group_size must be an integer >= 2"):
+        load_config(None, ["ttrl.group_size=1"])
+    with pytest.raises(ConfigError, match="ttrl.minibatches must divide"):
+        load_config(None, ["ttrl.minibatches=3"])
+    with pytest.raises(ConfigError, match="sft.lr must be a number"):
+        load_config(None, ["sft.lr=fast"])
+
+
+def test_override_parsing():
+    assert parse_override("a.b=3") == {"a": {"b": 3}}
+    assert parse_override("env.tasks=[x, y]") == {"env": {"tasks": ["x", "y"]}}
+    assert parse_override("resume=true") == {"resume": True}
+    cfg = load_config(None, ["ttrl.lr=1e-5", "env.max_steps=null"])
+    assert cfg.ttrl.lr == 1e-5 and cfg.env.max_steps is None
+
+
+def test_cli_rejects_bad_config_before_compiling():
+    out = subprocess.run([sys.executable, "-m", "t2vla_jax.train", "reward.mode=oracle"], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 2
+    assert "reward.mode must be one of" in out.stderr and "env_success" in out.stderr
+
+
+def test_cli_help_lists_fields():
+    out = subprocess.run([sys.executable, "-m", "t2vla_jax.train", "--help"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and "ttrl.idle_chunks" in out.stdout and "pipeline" in out.stdout
+
+
+def test_action_stats_round_trip():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-0.8, 0.9, (500, 7)).astype(np.float32)
+    a[:, 3:5] = 0.0
+    a[:, 6] = np.where(rng.random(500) > 0.5, 1.0, -1.0)
+    st = ActionStats.from_actions(a)
+    assert not bool(st.varies[3]) and not bool(st.varies[6]) and bool(st.varies[0])
+    n = np.asarray(st.normalize(jnp.asarray(a)))
+    assert n.min() >= -1 and n.max() <= 1 and np.all(n[:, 3:5] == 0)
+    back = np.asarray(st.denormalize(jnp.asarray(n)))
+    inside = (a[:, 0] > float(st.low[0])) & (a[:, 0] < float(st.high[0]))
+    np.testing.assert_allclose(back[inside, 0], a[inside, 0], atol=1e-5)
+    np.testing.assert_array_equal(back[:, 6], a[:, 6])
+    np.testing.assert_array_equal(back[:, 3:5], 0.0)
+    assert ActionStats.from_json(st.to_json()).to_json() == st.to_json()
+
+
+def test_robot_stop_rule():
+    motion = jnp.array([[0.02, 0.001, 0.02, 0.001, 0.001, 0.0],   # stops at chunks 3-4 -> length 5
+                        [0.02, 0.02, 0.02, 0.02, 0.02, 0.02],     # never stops -> limit
+                        [0.0, 0.0, 0.02, 0.02, 0.02, 0.02]])      # idle from the start -> 2
+    got = robot_stop_chunks(motion, 2, 0.004, jnp.array([6, 4, 6]))
+    np.testing.assert_array_equal(np.asarray(got), [5, 4, 2])
+    assert int(robot_stop_chunks(motion[:1], 3, 0.004, jnp.array([6]))[0]) == 6
+
+
+def test_first_success_rule():
+    s = np.zeros((2, 12), bool)
+    s[0, 5] = True  # chunk 1 (steps 4..7) with chunk size 4
+    got = first_success_chunks(jnp.asarray(s), 4, jnp.array([3, 3]))
+    np.testing.assert_array_equal(np.asarray(got), [2, 3])
+    np.testing.assert_array_equal(np.asarray(success_within(jnp.asarray(s), jnp.array([5, 12]))), [False, False])
+    np.testing.assert_array_equal(np.asarray(success_within(jnp.asarray(s), jnp.array([6, 12]))), [True, False])
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(40, 50)
+    assert lo == pytest.approx(0.6696, abs=1e-3) and hi == pytest.approx(0.8876, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0

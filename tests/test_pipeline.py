@@ -1,0 +1,230 @@
+"""Demonstrations, SFT, checkpoints, evaluation and the T²VLA epoch on tiny CPU shapes.
+
+Everything runs on two goal-suite tasks with short horizons; compiled functions are shared through
+module-scoped fixtures (an MJX function takes ~30-70 s to compile on a 2-core CPU).
+"""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import t2vla_jax  # noqa: F401
+from envs.env import make_suite
+from t2vla_jax import checkpoint, demos, evaluate, sft, ttrl
+from t2vla_jax.config import load_config
+from t2vla_jax.policies import make_policy
+
+TASKS = ["press_button", "open_drawer"]
+STEPS = 16  # two chunks of 8
+
+
+def tiny_overrides(**extra):
+    base = {"env.tasks": "[press_button, open_drawer]", "env.max_steps": STEPS, "ttrl.groups": 2,
+            "ttrl.group_size": 2, "ttrl.epochs": 3, "eval.inits": 2, "eval.videos": 0, "seed": 0}
+    base.update(extra)
+    return [f"{k}={v}" for k, v in base.items()]
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_suite("goal", tasks=TASKS)[0]
+
+
+@pytest.fixture(scope="module")
+def data(env):
+    return demos.generate(env, 2, seed=3, max_steps=48, batch=8)
+
+
+def _obs_spec():
+    return {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+
+
+# ---------------------------------------------------------------------------------------------------
+def test_demos_format_and_reproducibility(env, data, tmp_path):
+    n = data["length"].shape[0]
+    assert n == 4 and data["image"].shape == (4, 48, 32, 32, 3) and data["image"].dtype == np.uint8
+    assert data["action"].shape == (4, 48, 7) and data["proprio"].shape == (4, 48, 6)
+    assert data["instruction"].shape == (4, 20) and set(data["task_id"]) == {0, 1}
+    assert np.all(data["length"] >= 1) and np.all(data["length"] <= 48)
+    assert data["meta"]["action_stats"]["varies"][6] is False  # the gripper is binary
+    # the stored image is the observation *before* the action: step 0 is the reset image
+    s0 = env.reset_to(jax.random.PRNGKey(0), 0, 0)
+    assert data["image"][0, 0].shape == s0.obs["image"].shape
+    path = str(tmp_path / "d.npz")
+    demos.save(data, path)
+    back = demos.load(path)
+    for k in ("image", "action", "length", "task_id"):
+        np.testing.assert_array_equal(back[k], data[k])
+    assert back["meta"] == data["meta"] and os.path.exists(str(tmp_path / "d.json"))
+    again = demos.generate(env, 2, seed=3, max_steps=48, batch=8)  # same seed -> same data (cached compile)
+    np.testing.assert_array_equal(again["action"], data["action"])
+    one = demos.subset(data, 1)
+    assert one["length"].shape == (2,) and one["meta"]["per_task"] == 1
+
+
+def test_sample_batch_shapes(data):
+    stats = demos.action_stats(data)
+    dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length")}
+    b = jax.jit(lambda k: demos.sample_batch(dev, stats, k, 16, 8))(jax.random.PRNGKey(0))
+    assert b["actions"].shape == (16, 8, 7) and b["obs"]["image"].shape == (16, 32, 32, 3)
+    assert float(jnp.max(jnp.abs(b["actions"]))) <= 1.0
+
+
+def test_sft_overfits_one_demonstration(data):
+    one = demos.subset(data, 1)
+    one = {k: (v[:1] if k != "meta" else v) for k, v in one.items()}  # a single episode
+    cfg = load_config(None, [])
+    policy = make_policy(cfg.policy)
+    params, losses = sft.train(policy, one, steps=300, batch_size=32, lr=3e-3, weight_decay=0.0, warmup=10,
+                               log_every=100, seed=0, augment=False)
+    assert losses[-20:].mean() < 0.25 * losses[:5].mean()
+    # greedy decoding reproduces the demonstrated chunks (bins) at the demonstration's own observations
+    stats = demos.action_stats(one)
+    ln = int(one["length"][0])
+    t = np.arange(0, ln, 4)
+    obs = {"image": jnp.asarray(one["image"][0, t]), "proprio": jnp.asarray(one["proprio"][0, t]),
+           "instruction": jnp.asarray(np.repeat(one["instruction"][:1], len(t), 0))}
+    idx = np.minimum(t[:, None] + np.arange(8)[None], ln - 1)
+    target = np.asarray(stats.normalize(jnp.asarray(one["action"][0][idx])))
+    pred = np.asarray(policy.greedy(params, obs))
+    assert np.mean(np.abs(pred - target) <= 2.0 / 256 * 2) > 0.8
+
+
+def test_flow_sft_loss_goes_down(data):
+    cfg = load_config(None, ["policy.kind=flow"])
+    policy = make_policy(cfg.policy)
+    _, losses = sft.train(policy, data, steps=200, batch_size=32, lr=2e-3, weight_decay=0.0, warmup=10,
+                          log_every=100, seed=0)
+    assert losses[-20:].mean() < 0.5 * losses[:5].mean()
+
+
+def test_policy_checkpoint_round_trip(tmp_path):
+    cfg = load_config(None, [])
+    policy = make_policy(cfg.policy)
+    params = policy.init(jax.random.PRNGKey(1), _obs_spec())
+    checkpoint.save_policy(str(tmp_path / "p"), params, {"note": "x"})
+    back = checkpoint.load_policy(str(tmp_path / "p"), policy.init(jax.random.PRNGKey(2), _obs_spec()))
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(back)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert checkpoint.load_policy_meta(str(tmp_path / "p")) == {"note": "x"}
+    with pytest.raises(FileNotFoundError, match="run the 'sft' stage"):
+        checkpoint.load_policy_meta(str(tmp_path / "missing"))
+
+
+# ---------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def base(data):
+    cfg = load_config(None, tiny_overrides())
+    policy = make_policy(cfg.policy)
+    params, _ = sft.train(policy, data, steps=50, batch_size=16, lr=1e-3, weight_decay=0.0, warmup=5,
+                          log_every=50, seed=0)
+    return cfg, policy, params, demos.action_stats(data)
+
+
+def test_evaluator(env, base):
+    cfg, policy, params, stats = base
+    run = evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS)
+    success, first, qpos = run(params)
+    assert success.shape == (4,) and success.dtype == jnp.bool_ and qpos is None
+    assert np.all(np.asarray(first) <= STEPS)
+    s = evaluate.summarize(np.asarray(success), TASKS, 2, "goal")
+    assert s["overall"]["episodes"] == 4 and set(s["tasks"]) == set(TASKS)
+    assert "press_button" in evaluate.markdown_table(s)
+
+
+@pytest.fixture(scope="module")
+def self_trainer(env, base):
+    cfg, policy, params, stats = base
+    tr = ttrl.Trainer(cfg, env, policy, stats)
+    return tr, tr.init_state(params, 0)
+
+
+def _leaves_equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+def test_epoch_runs_and_updates(self_trainer):
+    tr, state = self_trainer
+    new, m, ex = tr.epoch(state, 0)
+    assert int(new.epoch) == 1 and bool(m["finite"])
+    assert not _leaves_equal(new.params, state.params)  # the policy moved
+    assert _leaves_equal(new.ref_params, state.ref_params)  # the reference did not
+    assert int(jnp.sum(new.pool.valid)) == 2  # one local expert per task entered the pool
+    assert ex["confidence"].shape == (4,) and np.all(np.asarray(ex["length"]) % 8 == 0)
+    # groups share their start: identical confidences would be a bug only if the samples were identical
+    assert float(jnp.std(ex["confidence"])) > 0
+    new2, m2, _ = tr.epoch(new, 0)
+    assert int(new2.epoch) == 2 and bool(m2["finite"])
+
+
+def test_no_reward_leak_in_self_reward_mode(self_trainer):
+    """Corrupting the env's success (negation, coin flips) changes nothing a self-reward epoch computes."""
+    tr, state = self_trainer
+    ref = tr.epoch(state, 0)
+    for corrupt in (1, 2):
+        out = tr.epoch(state, corrupt)
+        assert _leaves_equal(out[0].params, ref[0].params)
+        assert _leaves_equal(out[0].pool, ref[0].pool)
+        for k in ("reward", "advantage", "confidence", "length"):
+            np.testing.assert_array_equal(np.asarray(out[2][k]), np.asarray(ref[2][k]))
+    # ... while the monitoring signal itself did change (the corruption is real)
+    assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
+
+
+def test_oracle_mode_reads_success(env, base):
+    cfg, policy, params, stats = base
+    cfg_o = load_config(None, tiny_overrides(**{"reward.mode": "env_success"}))
+    tr = ttrl.Trainer(cfg_o, env, policy, stats)
+    state = tr.init_state(params, 0)
+    ref = tr.epoch(state, 0)
+    outs = [tr.epoch(state, corrupt) for corrupt in (1, 2)]
+    for out in outs:
+        assert not np.array_equal(np.asarray(out[2]["reward"]), np.asarray(ref[2]["reward"]))
+    assert any(not _leaves_equal(out[0].params, ref[0].params) for out in outs)
+
+
+def test_non_finite_values_are_flagged(self_trainer):
+    tr, state = self_trainer
+    bad = state.replace(params=jax.tree_util.tree_map(lambda x: x * jnp.nan, state.params))
+    _, m, _ = tr.epoch(bad, 0)
+    assert not bool(m["finite"])
+
+
+def test_train_state_checkpoint_round_trip(self_trainer, tmp_path):
+    tr, state = self_trainer
+    new, _, _ = tr.epoch(state, 0)
+    ck = checkpoint.TrainCheckpoints(str(tmp_path / "ck"), keep=2)
+    for e in (1, 2, 3):
+        ck.save(e, new, {"evals": [{"epoch": e}]})
+    assert ck.latest() == 3 and sorted(os.listdir(tmp_path / "ck")) == ["2", "3"]
+    back, host = ck.restore(state)
+    assert host == {"evals": [{"epoch": 3}]}
+    assert _leaves_equal(back, new)
+    assert jax.tree_util.tree_structure(back) == jax.tree_util.tree_structure(new)
+
+
+def test_multi_device_matches_single_device(self_trainer, base, tmp_path):
+    """One epoch with the rollout batch sharded over 4 emulated CPU devices equals the 1-device epoch."""
+    import subprocess
+    import sys
+
+    tr, state = self_trainer
+    cfg, policy, params, stats = base
+    checkpoint.save_policy(str(tmp_path / "base"), params, {"action_stats": stats.to_json()})
+    env_vars = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    out = tmp_path / "md.npz"
+    r = subprocess.run([sys.executable, "tests/_multidevice_epoch.py", str(tmp_path / "base"), str(out),
+                        *tiny_overrides()], env=env_vars, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = np.load(out)
+    assert int(got["n_devices"]) == 4
+    new, _, ex = tr.epoch(state, 0)
+    np.testing.assert_allclose(got["confidence"], np.asarray(ex["confidence"]), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got["reward"], np.asarray(ex["reward"]), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got["advantage"], np.asarray(ex["advantage"]), rtol=1e-3, atol=1e-3)
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(new.params)):
+        np.testing.assert_allclose(got[f"param_{i}"], np.asarray(leaf), rtol=1e-4, atol=1e-6)

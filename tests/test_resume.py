@@ -1,0 +1,102 @@
+"""Kill a real ``python -m t2vla_jax.train`` ttrl run with SIGKILL after a checkpoint, resume it, and check
+that it ends with the same parameters and metrics as a run that was never interrupted."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import t2vla_jax  # noqa: F401
+from t2vla_jax import checkpoint
+from t2vla_jax.actions import ActionStats
+from t2vla_jax.config import load_config
+from t2vla_jax.policies import make_policy
+from t2vla_jax.runlog import read_jsonl
+
+EPOCHS = 6
+_SPEC = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("resume")
+    cfg = load_config(None, [])
+    policy = make_policy(cfg.policy)
+    params = policy.init(jax.random.PRNGKey(0), _SPEC)
+    acts = np.random.default_rng(0).uniform(-1, 1, (256, 7))
+    acts[:, 3:5] = 0
+    meta = {"policy": cfg.to_dict()["policy"], "action_stats": ActionStats.from_actions(acts).to_json()}
+    checkpoint.save_policy(str(root / "base"), params, meta)
+    overrides = ["stage=ttrl", "progress=false", "env.tasks=[press_button, open_drawer]", "env.max_steps=16",
+                 f"ttrl.epochs={EPOCHS}", "ttrl.groups=2", "ttrl.group_size=2", "ttrl.checkpoint_every=1",
+                 "ttrl.keep_checkpoints=2", "eval.inits=2", "eval.every=3", "eval.videos=0",
+                 f"ttrl.base={root / 'base'}", "ttrl.lr=1e-3"]
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "xla_cache"))
+    return root, overrides, env
+
+
+def _cmd(overrides, run_dir, *extra):
+    return [sys.executable, "-m", "t2vla_jax.train", "--config", "configs/default.yaml", *overrides,
+            f"run_dir={run_dir}", *extra]
+
+
+def _finished_checkpoints(ck_dir):
+    if not os.path.isdir(ck_dir):
+        return []
+    return sorted(int(d) for d in os.listdir(ck_dir) if d.isdigit())
+
+
+def _rows(run_dir):
+    return [{k: v for k, v in r.items() if k != "epoch_s"} for r in read_jsonl(os.path.join(run_dir, "metrics.jsonl"))]
+
+
+def test_killed_run_resumes_to_the_same_result(setup):
+    root, overrides, env = setup
+    full = root / "full"
+    r = subprocess.run(_cmd(overrides, full), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+
+    cut = root / "cut"
+    p = subprocess.Popen(_cmd(overrides, cut), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    while time.time() < deadline and p.poll() is None and not _finished_checkpoints(cut / "checkpoints"):
+        time.sleep(0.02)
+    assert p.poll() is None, "the run ended before it could be killed: " + p.stderr.read()[-2000:]
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    killed_at = _finished_checkpoints(cut / "checkpoints")
+    assert killed_at and max(killed_at) < EPOCHS and not (cut / "result.json").exists()
+
+    r = subprocess.run(_cmd(overrides, cut, "resume=true"), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"resumed from epoch {max(killed_at)}" in r.stdout
+
+    # the same metrics, line by line, and the same final TrainState (params, optimiser, pool, KL, RNG)
+    assert _rows(cut) == _rows(full)
+    from envs.env import make_suite
+    from t2vla_jax.ttrl import Trainer
+
+    cfg = load_config("configs/default.yaml", overrides)
+    policy = make_policy(cfg.policy)
+    meta = checkpoint.load_policy_meta(cfg.base_dir)
+    params = checkpoint.load_policy(cfg.base_dir, policy.init(jax.random.PRNGKey(1), _SPEC))
+    tr = Trainer(cfg, make_suite("goal", tasks=cfg.env.tasks)[0], policy, ActionStats.from_json(meta["action_stats"]))
+    like = tr.init_state(params, cfg.seed)
+    a = checkpoint.TrainCheckpoints(str(full / "checkpoints"))
+    b = checkpoint.TrainCheckpoints(str(cut / "checkpoints"))
+    assert a.latest() == b.latest() == EPOCHS
+    (sa, ha), (sb, hb) = a.restore(like), b.restore(like)
+    assert ha == hb and json.load(open(full / "result.json"))["epochs"] == EPOCHS
+    assert int(sa.epoch) == EPOCHS
+    for x, y in zip(jax.tree_util.tree_leaves(sa), jax.tree_util.tree_leaves(sb)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # and training did move the policy away from the base
+    assert any(not np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(sa.params), jax.tree_util.tree_leaves(params)))
