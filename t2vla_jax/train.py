@@ -230,7 +230,7 @@ def run_ttrl(cfg):
     elif cfg.resume:
         _say("[ttrl] resume=true but no checkpoint yet: starting from the base policy")
     log = MetricsLog(os.path.join(cfg.run_dir, "metrics.jsonl"), os.path.join(cfg.run_dir, "tb", "ttrl"),
-                     keep_until=start if cfg.resume else None)
+                     keep_until=start + 1 if cfg.resume else None)  # rows up to the checkpoint stay
     plot_dir = os.path.join(cfg.run_dir, "plots")
     os.makedirs(plot_dir, exist_ok=True)
     evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
@@ -377,6 +377,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"config error: {e}", file=sys.stderr)
         return 2
     _compilation_cache()
+    if os.environ.get("T2VLA_DISTRIBUTED") == "1":  # multi-host: every host runs the same command
+        import jax
+
+        jax.distributed.initialize()
     try:
         run(cfg)
     except RunStopped as e:

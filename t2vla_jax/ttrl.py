@@ -65,6 +65,39 @@ def default_mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("batch",))
 
 
+def sanitize_rollouts(rec):
+    """Rollouts whose simulation or policy produced a non-finite value (the suspected case: an MJX
+    instability after an odd exploratory action, about once in a few thousand rollouts on the GPU) are
+    marked invalid and their non-finite numbers replaced by zeros, so they take no part in the experts,
+    the rewards, the advantages or the gradient (a NaN observation would otherwise reach the gradient
+    through ``where``). Uses only what the simulator and the policy produced, never success."""
+    def finite(x):
+        x = jnp.asarray(x)
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.ones(x.shape[:1], bool)
+        return jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1)
+
+    keys = ("action", "log_prob", "kl", "motion", "ee")
+    leaves = [rec[k] for k in keys if k in rec] + jax.tree_util.tree_leaves(rec.get("obs", {})) + \
+        jax.tree_util.tree_leaves(rec.get("aux", {}))
+    valid = jnp.all(jnp.stack([finite(x) for x in leaves]), axis=0)
+
+    def clean(x):  # only the non-finite entries: zeroing whole rollouts would zero e.g. the temperature
+        if not jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating):
+            return x
+        return jnp.where(jnp.isfinite(x), x, 0.0).astype(x.dtype)
+
+    out = dict(rec)
+    for k in keys:
+        if k in out:
+            out[k] = clean(out[k])
+    for k in ("obs", "aux"):
+        if k in out:
+            out[k] = jax.tree_util.tree_map(clean, out[k])
+    out["valid"] = valid
+    return out
+
+
 def perturb_success(success, mode, key):
     """The no-leak test hook: 0 keeps, 1 negates, 2 replaces the env's success by coin flips."""
     noise = jax.random.bernoulli(key, 0.5, success.shape)
@@ -161,27 +194,48 @@ class Trainer:
         (params, opt_state), diags = jax.lax.scan(step, (state.params, state.opt_state), batches)
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, diags)
 
-    def _epoch(self, state: TrainState, success_transform=0):
+    def rollout_phase(self, state: TrainState, success_transform=0):
+        """Phase 1: sample the groups and roll them out; the effective horizons."""
         t, chunk = self.t, self.chunk
-        rng, k_start, k_roll, k_upd, k_noise = jax.random.split(state.rng, 5)
+        _, k_start, k_roll, _, k_noise = jax.random.split(state.rng, 5)
         start, task_ids, group_ids = self._start_states(k_start)
         _, rec = rollout(self.env, self.policy, state.params, self.stats, start, k_roll, n_chunks=self.n_chunks,
                          temperature=t.temperature, ref_params=state.ref_params)
-        success = perturb_success(rec["success"], success_transform, k_noise)  # monitoring / oracle only
+        rec["success"] = perturb_success(rec["success"], success_transform, k_noise)  # monitoring / oracle only
+        rec = sanitize_rollouts(rec)
         limit = horizon_chunks(start.info["horizon"], chunk, self.n_chunks)
         if self.oracle:
-            n_valid = first_success_chunks(success, chunk, limit)
+            n_valid = first_success_chunks(rec["success"], chunk, limit)
         else:
             n_valid = robot_stop_chunks(rec["motion"], t.idle_chunks, t.idle_threshold, limit)
-        lengths = n_valid * chunk
-        chunk_mask = jnp.arange(self.n_chunks)[None] < n_valid[:, None]
-        env_success = success_within(success, lengths)
+        rec.update(task_ids=task_ids, group_ids=group_ids, n_valid=n_valid)
+        return rec
+
+    def scoring_phase(self, state: TrainState, rec):
+        """Phases 2-4 up to the advantage: confidence, experts, pool, DTW, reward, advantages."""
+        chunk = self.chunk
+        lengths = rec["n_valid"] * chunk
+        chunk_mask = (jnp.arange(self.n_chunks)[None] < rec["n_valid"][:, None]) & rec["valid"][:, None]
+        env_success = success_within(rec["success"], lengths) & rec["valid"]
         conf = self._confidence(rec["log_prob"], chunk_mask)
         kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
-        pool, s = score_rollouts(self.scoring, state.pool, rec["action"], lengths, conf, task_ids, group_ids,
-                                 kl_steps, state.kl.value, state.epoch, n_groups=t.groups,
-                                 env_success=env_success if self.oracle else None)
-        params, opt_state, diag = self._update(state, rec, chunk_mask, s.advantage, k_upd)
+        pool, s = score_rollouts(self.scoring, state.pool, rec["action"], lengths, conf, rec["task_ids"],
+                                 rec["group_ids"], kl_steps, state.kl.value, state.epoch, n_groups=self.t.groups,
+                                 valid=rec["valid"], env_success=env_success if self.oracle else None)
+        return pool, s, {"lengths": lengths, "chunk_mask": chunk_mask, "env_success": env_success, "conf": conf}
+
+    def update_phase(self, state: TrainState, rec, chunk_mask, advantages):
+        k_upd = jax.random.split(state.rng, 5)[3]
+        return self._update(state, rec, chunk_mask, advantages, k_upd)
+
+    def _epoch(self, state: TrainState, success_transform=0):
+        t = self.t
+        rec = self.rollout_phase(state, success_transform)
+        pool, s, aux = self.scoring_phase(state, rec)
+        lengths, chunk_mask, env_success, conf = aux["lengths"], aux["chunk_mask"], aux["env_success"], aux["conf"]
+        params, opt_state, diag = self.update_phase(state, rec, chunk_mask, s.advantage)
+        rng = jax.random.split(state.rng, 5)[0]
+        task_ids = rec["task_ids"]
         n_tok = rec["log_prob"].shape[-1]
         kl_token = jnp.sum(jnp.where(chunk_mask, rec["kl"], 0.0)) / jnp.maximum(jnp.sum(chunk_mask) * n_tok, 1)
         kl = state.kl.update(kl_token, self.n_rollouts) if t.adaptive_kl else state.kl
@@ -196,9 +250,11 @@ class Trainer:
             "expert_success": jnp.sum(jnp.where(present, expert_success, 0.0)) / jnp.maximum(jnp.sum(present), 1),
             "pool_fill": jnp.mean(pool.valid.astype(jnp.float32)),
             "advantage_abs": jnp.mean(jnp.abs(s.advantage)), **diag,
+            "invalid_rollouts": jnp.sum(~rec["valid"]).astype(jnp.float32),
         }
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in
                                     (s.reward, s.advantage, diag["loss"], diag["grad_norm"])]))
+        finite = finite & jnp.any(rec["valid"])
         metrics["finite"] = finite
         new = TrainState(params=params, ref_params=state.ref_params, opt_state=opt_state, pool=pool, kl=kl,
                          rng=rng, epoch=state.epoch + 1)

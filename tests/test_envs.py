@@ -160,7 +160,9 @@ def test_same_seed_same_episode(goal_expert_rollouts):
     assert not np.allclose(np.asarray(other["action"]), traj["action"])
 
 
-@pytest.mark.parametrize("suite", ["spatial", "object", "long"])
+# The long suite (the hardest plans) on CPU; spatial and object are covered by the 50-init expert table
+# measured on the GPU (docs/ENVS.md), which keeps this suite's CPU time in budget.
+@pytest.mark.parametrize("suite", ["long"])
 def test_expert_succeeds_on_every_task_sample(suite):
     env, tasks = make_suite(suite, camera_enabled=False)
     n = 2 * env.n_tasks

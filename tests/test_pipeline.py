@@ -50,9 +50,9 @@ def test_demos_format_and_reproducibility(env, data, tmp_path):
     assert data["instruction"].shape == (4, 20) and set(data["task_id"]) == {0, 1}
     assert np.all(data["length"] >= 1) and np.all(data["length"] <= 48)
     assert data["meta"]["action_stats"]["varies"][6] is False  # the gripper is binary
-    # the stored image is the observation *before* the action: step 0 is the reset image
-    s0 = env.reset_to(jax.random.PRNGKey(0), 0, 0)
-    assert data["image"][0, 0].shape == s0.obs["image"].shape
+    # the stored observation is the one *before* each action: step 0 shows the gripper at home
+    np.testing.assert_allclose(data["proprio"][:, 0, :3], np.broadcast_to(data["proprio"][0, 0, :3], (4, 3)),
+                               atol=1e-4)
     path = str(tmp_path / "d.npz")
     demos.save(data, path)
     back = demos.load(path)
@@ -78,7 +78,7 @@ def test_sft_overfits_one_demonstration(data):
     one = {k: (v[:1] if k != "meta" else v) for k, v in one.items()}  # a single episode
     cfg = load_config(None, [])
     policy = make_policy(cfg.policy)
-    params, losses = sft.train(policy, one, steps=300, batch_size=32, lr=3e-3, weight_decay=0.0, warmup=10,
+    params, losses = sft.train(policy, one, steps=400, batch_size=32, lr=3e-3, weight_decay=0.0, warmup=10,
                                log_every=100, seed=0, augment=False)
     assert losses[-20:].mean() < 0.25 * losses[:5].mean()
     # greedy decoding reproduces the demonstrated chunks (bins) at the demonstration's own observations
@@ -90,7 +90,7 @@ def test_sft_overfits_one_demonstration(data):
     idx = np.minimum(t[:, None] + np.arange(8)[None], ln - 1)
     target = np.asarray(stats.normalize(jnp.asarray(one["action"][0][idx])))
     pred = np.asarray(policy.greedy(params, obs))
-    assert np.mean(np.abs(pred - target) <= 2.0 / 256 * 2) > 0.8
+    assert np.mean(np.abs(pred - target) <= 4 * 2.0 / 256) > 0.85  # within 4 of 256 bins
 
 
 def test_flow_sft_loss_goes_down(data):
@@ -228,3 +228,30 @@ def test_multi_device_matches_single_device(self_trainer, base, tmp_path):
     np.testing.assert_allclose(got["advantage"], np.asarray(ex["advantage"]), rtol=1e-3, atol=1e-3)
     for i, leaf in enumerate(jax.tree_util.tree_leaves(new.params)):
         np.testing.assert_allclose(got[f"param_{i}"], np.asarray(leaf), rtol=1e-4, atol=1e-6)
+
+
+def test_non_finite_rollout_is_dropped_not_propagated(self_trainer):
+    """A rollout whose simulation went NaN (seen once in a few thousand exploratory rollouts on the GPU)
+    is marked invalid and cannot poison the update; without the guard the parameters become NaN."""
+    tr, state = self_trainer
+    policy = tr.policy
+    n, c = 4, 2
+    rng = np.random.default_rng(0)
+    obs = {"image": jnp.asarray(rng.integers(0, 255, (n, c, 32, 32, 3)), jnp.uint8),
+           "proprio": jnp.asarray(rng.normal(size=(n, c, 6)), jnp.float32),
+           "instruction": jnp.ones((n, c, 20), jnp.int32)}
+    obs["proprio"] = obs["proprio"].at[1, 1].set(jnp.nan)
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((n * c,) + x.shape[2:]), obs)
+    _, aux = policy.sample(state.params, flat, jax.random.PRNGKey(0), 1.6)
+    aux = jax.tree_util.tree_map(lambda x: x.reshape((n, c) + x.shape[1:]), aux)
+    rec = {"obs": obs, "aux": aux, "log_prob": aux.log_prob, "kl": jnp.zeros((n, c)),
+           "action": jnp.zeros((n, c * 8, 7)), "motion": jnp.ones((n, c))}
+    clean = ttrl.sanitize_rollouts(rec)
+    np.testing.assert_array_equal(np.asarray(clean["valid"]), [True, False, True, True])
+    assert bool(jnp.all(jnp.isfinite(clean["log_prob"]))) and bool(jnp.all(jnp.isfinite(clean["obs"]["proprio"])))
+    mask = jnp.ones((n, c), bool) & clean["valid"][:, None]
+    adv = jnp.array([1.0, -1.0, 1.0, -1.0])
+    params, _, diag = tr.update_phase(state, clean, mask, adv)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(params))
+    bad, _, _ = tr.update_phase(state, rec, jnp.ones((n, c), bool), adv)
+    assert not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(bad))

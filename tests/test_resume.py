@@ -100,3 +100,19 @@ def test_killed_run_resumes_to_the_same_result(setup):
     # and training did move the policy away from the base
     assert any(not np.array_equal(np.asarray(x), np.asarray(y))
                for x, y in zip(jax.tree_util.tree_leaves(sa.params), jax.tree_util.tree_leaves(params)))
+
+
+def test_non_finite_stops_the_run_cleanly(setup):
+    """A base policy with NaN weights: the run stops at once with exit code 3, names the cause and saves
+    no checkpoint of the bad epoch (same shapes as above, so the compiled programs come from the cache)."""
+    root, overrides, env = setup
+    base = checkpoint.load_policy(str(root / "base"), make_policy(load_config(None, []).policy).init(
+        jax.random.PRNGKey(0), _SPEC))
+    meta = checkpoint.load_policy_meta(str(root / "base"))
+    checkpoint.save_policy(str(root / "nan_base"), jax.tree_util.tree_map(lambda x: x * np.nan, base), meta)
+    over = [o for o in overrides if not o.startswith("ttrl.base=")] + [f"ttrl.base={root / 'nan_base'}"]
+    run_dir = root / "nan"
+    r = subprocess.run(_cmd(over, run_dir), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 3, r.stderr[-3000:]
+    assert "non-finite" in r.stderr and "epoch 0" in r.stderr
+    assert _finished_checkpoints(run_dir / "checkpoints") == []

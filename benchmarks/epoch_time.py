@@ -1,0 +1,102 @@
+"""Wall time of one T²VLA epoch, split into rollout / scoring (confidence + pool + DTW + reward) / update,
+plus compile time, at the paper's shapes by default (16 groups x 8 rollouts, the suite's full horizon).
+
+    python benchmarks/epoch_time.py --suite spatial --size small            # paper shapes
+    python benchmarks/epoch_time.py --suite goal --groups 2 --group-size 4   # CPU-sized
+
+Each phase is its own jitted function (so the split adds a host round trip per phase; the full epoch is
+timed as the single jitted function the trainer runs). Compile time is the first call of the full epoch
+(the persistent compilation cache is off). Times are medians of ``--repeats`` calls after a warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+
+os.environ["T2VLA_NO_COMPILE_CACHE"] = "1"
+
+import t2vla_jax  # noqa: E402,F401
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _time(fn, repeats):
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def main(argv=None):
+    from envs.env import make_suite
+    from t2vla_jax.actions import ActionStats
+    from t2vla_jax.config import load_config
+    from t2vla_jax.policies import make_policy
+    from t2vla_jax.ttrl import Trainer
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suite", default="spatial")
+    p.add_argument("--policy", default="discrete", choices=["discrete", "flow"])
+    p.add_argument("--size", default="small")
+    p.add_argument("--groups", type=int, default=16)
+    p.add_argument("--group-size", type=int, default=8)
+    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default=None, help="write the result as JSON here")
+    args = p.parse_args(argv)
+    over = [f"env.suite={args.suite}", f"policy.kind={args.policy}", f"policy.size={args.size}",
+            f"ttrl.groups={args.groups}", f"ttrl.group_size={args.group_size}"]
+    if args.max_steps:
+        over.append(f"env.max_steps={args.max_steps}")
+    cfg = load_config(None, over)
+    env = make_suite(args.suite)[0]
+    policy = make_policy(cfg.policy)
+    spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+    params = policy.init(jax.random.PRNGKey(0), spec)
+    acts = np.random.default_rng(0).uniform(-1, 1, (512, 7))
+    acts[:, 3:5] = 0
+    stats = ActionStats.from_actions(acts)
+    tr = Trainer(cfg, env, policy, stats)
+    state = tr.init_state(params, 0)
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(tr.epoch(state, 0))
+    compile_s = time.perf_counter() - t0
+    epoch_s = _time(lambda: tr.epoch(state, 0), args.repeats)
+
+    roll = jax.jit(tr.rollout_phase)
+    score = jax.jit(tr.scoring_phase)
+    upd = jax.jit(tr.update_phase)
+    rec = jax.block_until_ready(roll(state))
+    _, s, aux = jax.block_until_ready(score(state, rec))
+    jax.block_until_ready(upd(state, rec, aux["chunk_mask"], s.advantage))
+    rollout_s = _time(lambda: roll(state), args.repeats)
+    scoring_s = _time(lambda: score(state, rec), args.repeats)
+    update_s = _time(lambda: upd(state, rec, aux["chunk_mask"], s.advantage), args.repeats)
+    steps = tr.n_rollouts * tr.t_max
+    result = {
+        "suite": args.suite, "policy": args.policy, "size": args.size, "rollouts": tr.n_rollouts,
+        "max_steps": tr.t_max, "compile_s": round(compile_s, 2), "epoch_s": round(epoch_s, 4),
+        "rollout_s": round(rollout_s, 4), "scoring_s": round(scoring_s, 4), "update_s": round(update_s, 4),
+        "control_steps_per_s": round(steps / rollout_s, 1), "backend": jax.default_backend(),
+        "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "host": platform.node(),
+        "cpus": os.cpu_count(), "epochs_300_min": round(300 * epoch_s / 60, 2),
+    }
+    print(json.dumps(result, indent=1))
+    print(f"\n{'phase':10} {'seconds':>9}\n{'rollout':10} {rollout_s:9.3f}\n{'scoring':10} {scoring_s:9.3f}\n"
+          f"{'update':10} {update_s:9.3f}\n{'epoch':10} {epoch_s:9.3f}\n{'compile':10} {compile_s:9.1f}")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
