@@ -36,10 +36,15 @@ class ExpertState:
     yaw_goal: jax.Array  # yaw chosen when the skill started (kept fixed through the skill)
 
 
-def init_expert(rng: jax.Array) -> ExpertState:
+SPEED_RANGE = (0.55, 1.0)
+
+
+def init_expert(rng: jax.Array, speed_range: tuple[float, float] = SPEED_RANGE) -> ExpertState:
+    """A fresh expert; its pace factor is drawn from ``speed_range`` (a narrower range gives less
+    multi-modal demonstrations)."""
     k1, k2 = jax.random.split(rng)
     return ExpertState(step_idx=jnp.int32(0), phase=jnp.int32(0), timer=jnp.int32(0),
-                       speed=jax.random.uniform(k1, (), minval=0.55, maxval=1.0),
+                       speed=jax.random.uniform(k1, (), minval=speed_range[0], maxval=speed_range[1]),
                        dwell=jax.random.randint(k2, (), 0, 4), yaw_goal=jnp.float32(0.0))
 
 

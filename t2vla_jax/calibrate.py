@@ -39,7 +39,7 @@ def _pick(curve, band):
     return min(curve, key=lambda c: (min(abs(c["success"] - lo), abs(c["success"] - hi)), abs(c["success"] - centre)))
 
 
-def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
+def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
                     deadline, log):
     import jax
     import numpy as np
@@ -51,7 +51,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, size, fewsh
 
     env, _ = make_suite(suite, tasks=tasks)
     t0 = time.time()
-    full = demos.generate(env, full_demos, seed)
+    full = demos.generate(env, full_demos, seed, speed_range=speed_range)
     log(f"{suite}: {full['meta']['episodes']} demos in {time.time() - t0:.0f} s")
     results = {}
     for name in regimes:
@@ -84,7 +84,8 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, size, fewsh
         summary = evaluate.summarize(best["per_episode"], list(env.suite.task_names), inits, suite)
         meta = {"policy": vars(pcfg), "action_stats": stats.to_json(), "suite": suite,
                 "tasks": list(env.suite.task_names), "image_size": env.image_size,
-                "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"]},
+                "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
+                          "speed_range": list(speed_range)},
                 "sft": {"steps": best["steps"], "batch_size": batch_size, "lr": lr}, "regime": name,
                 "band": spec["band"]}
         path = os.path.join(out, f"{suite}_{name}")
@@ -112,6 +113,8 @@ def main(argv=None):
     p.add_argument("--fewshot", type=int, default=5)
     p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
     p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
+    p.add_argument("--speed-min", type=float, default=0.55, help="experts' pace factor range (demos)")
+    p.add_argument("--speed-max", type=float, default=1.0)
     p.add_argument("--max-steps", type=int, default=4000)
     p.add_argument("--eval-every", type=int, default=500)
     p.add_argument("--batch-size", type=int, default=128)
@@ -136,7 +139,7 @@ def main(argv=None):
         if time.time() > deadline:
             break
         table[suite] = calibrate_suite(suite, args.regimes, args.out, seed=args.seed, full_demos=args.full_demos,
-                                       tasks=args.tasks, size=args.size,
+                                       tasks=args.tasks, speed_range=(args.speed_min, args.speed_max), size=args.size,
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
                                        deadline=deadline, log=log)

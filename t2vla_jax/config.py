@@ -18,6 +18,7 @@ POLICY_KINDS = ("discrete", "flow")
 POLICY_SIZES = ("tiny", "small", "base")
 INIT_SOURCES = ("eval", "random")
 SCHEDULES = ("cosine", "constant")
+LOSS_AGGS = ("token_mean", "seq_sum_mean")
 
 
 @dataclasses.dataclass
@@ -44,6 +45,8 @@ class DemosConfig:
     path: str | None = None  # default: <run_dir>/demos.npz
     hold_steps: int = 16  # steps kept after the expert finishes (it holds still: the policy learns to stop)
     keep_failed: bool = False  # failed expert episodes are dropped by default
+    speed_min: float = 0.55  # the experts' per-episode pace factor is drawn from [speed_min, speed_max]
+    speed_max: float = 1.0
 
 
 @dataclasses.dataclass
@@ -90,6 +93,7 @@ class TTRLConfig:
     grad_clip: float = 2.0
     update_epochs: int = 1
     minibatches: int = 1
+    loss_agg: str = "token_mean"  # token_mean (DAPO/veRL) or seq_sum_mean (Eq. 14 as written)
     kl_coef: float = 0.02
     kl_target: float = 0.04
     kl_horizon: float = 10000.0
@@ -286,6 +290,8 @@ def validate(cfg: Config) -> Config:
     _int("demos.per_task", d.per_task, 1, 1000)
     _int("demos.hold_steps", d.hold_steps, 0)
     _bool("demos.keep_failed", d.keep_failed)
+    _float("demos.speed_min", d.speed_min, 0, 1, open_lo=True)
+    _float("demos.speed_max", d.speed_max, d.speed_min, 1)
 
     s = cfg.sft
     _int("sft.steps", s.steps, 0)
@@ -323,6 +329,7 @@ def validate(cfg: Config) -> Config:
     _float("ttrl.grad_clip", t.grad_clip, 0, open_lo=True)
     _int("ttrl.update_epochs", t.update_epochs, 1)
     _int("ttrl.minibatches", t.minibatches, 1)
+    _choice("ttrl.loss_agg", t.loss_agg, LOSS_AGGS)
     n = t.groups * t.group_size
     if n % t.minibatches:
         raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")
@@ -353,7 +360,7 @@ def describe() -> str:
     walk(Config(), "")
     allowed = {
         "stage": STAGES, "policy.kind": POLICY_KINDS, "policy.size": POLICY_SIZES,
-        "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES,
+        "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES, "ttrl.loss_agg": LOSS_AGGS,
     }
     lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))
     lines.append("reward.mode, reward.fusion, reward.similarity, env.suite: see README (validated on load)")

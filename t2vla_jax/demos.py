@@ -29,17 +29,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.env import ManipulationEnv
-from envs.expert import expert_action, init_expert
+from envs.expert import SPEED_RANGE, expert_action, init_expert
 from t2vla_jax.actions import ActionStats
 
 FORMAT = "t2vla-demos/1"
 
 
-def _episode(env: ManipulationEnv, rng, task_id, n_steps: int):
+def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED_RANGE):
     """One expert episode from a sampled initial state, recording the observation before every step."""
     k_reset, k_exp, k_loop = jax.random.split(rng, 3)
     state = env.reset_to(k_reset, task_id, -1)
-    es = init_expert(k_exp)
+    es = init_expert(k_exp, speed_range)
     n_plan = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
 
     def body(carry, key):
@@ -58,17 +58,17 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int):
 _RUNNERS: dict = {}
 
 
-def _runner(env: ManipulationEnv, n_steps: int):
-    """One jitted batch of episodes per (env, n_steps), reused across calls (compiling it takes ~40 s on CPU)."""
-    key = (id(env), n_steps)
+def _runner(env: ManipulationEnv, n_steps: int, speed_range=SPEED_RANGE):
+    """One jitted batch of episodes per (env, n_steps, speeds), reused across calls (~40 s to compile on CPU)."""
+    key = (id(env), n_steps, tuple(speed_range))
     if key not in _RUNNERS:
-        _RUNNERS[key] = (env, jax.jit(jax.vmap(lambda k, t: _episode(env, k, t, n_steps))))
+        _RUNNERS[key] = (env, jax.jit(jax.vmap(lambda k, t: _episode(env, k, t, n_steps, speed_range))))
     return _RUNNERS[key][1]
 
 
 def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int = 16,
              max_steps: int | None = None, batch: int = 512, keep_failed: bool = False,
-             progress: bool = False) -> dict:
+             progress: bool = False, speed_range: tuple[float, float] = SPEED_RANGE) -> dict:
     """``per_task`` successful expert demonstrations of every task of ``env`` (numpy arrays, see module doc).
 
     Episodes run in jitted, vmapped batches of at most ``batch``; failed ones are replaced by extra
@@ -81,7 +81,7 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
     n_tasks = env.n_tasks
     total = n_tasks * per_task
     size = min(batch, total + max(1, total // 8))  # a little spare for failures
-    run = _runner(env, n_steps)
+    run = _runner(env, n_steps, tuple(float(x) for x in speed_range))
     kept: dict[int, list] = {t: [] for t in range(n_tasks)}
     key = jax.random.PRNGKey(seed)
     attempts = 0
@@ -122,6 +122,7 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
     data["meta"] = {
         "format": FORMAT, "suite": env.suite.name, "tasks": list(env.suite.task_names), "seed": seed,
         "per_task": per_task, "image_size": env.image_size, "hold_steps": hold_steps, "n_steps": n_steps,
+        "speed_range": [float(x) for x in speed_range],
         "episodes": len(eps), "attempts": attempts, "missing": short, "action_stats": stats.to_json(),
         "mean_length": float(data["length"].mean()), "generation_s": round(time.time() - t0, 2),
     }

@@ -62,7 +62,8 @@ def run_demos(cfg, env=None) -> dict:
 
     env = env or _env(cfg)
     meta_want = {"suite": env.suite.name, "tasks": list(env.suite.task_names), "seed": cfg.seed,
-                 "per_task": cfg.demos.per_task, "image_size": cfg.env.image_size, "hold_steps": cfg.demos.hold_steps}
+                 "per_task": cfg.demos.per_task, "image_size": cfg.env.image_size, "hold_steps": cfg.demos.hold_steps,
+                 "speed_range": [float(cfg.demos.speed_min), float(cfg.demos.speed_max)]}
     path = cfg.demos_path
     if os.path.exists(path):
         data = demos.load(path)
@@ -76,7 +77,8 @@ def run_demos(cfg, env=None) -> dict:
     t0 = time.time()
     _say(f"[demos] {cfg.demos.per_task} per task x {env.n_tasks} tasks of {env.suite.name!r} (seed {cfg.seed}) ...")
     data = demos.generate(env, cfg.demos.per_task, cfg.seed, hold_steps=cfg.demos.hold_steps,
-                          max_steps=cfg.env.max_steps, keep_failed=cfg.demos.keep_failed, progress=cfg.progress)
+                          max_steps=cfg.env.max_steps, keep_failed=cfg.demos.keep_failed, progress=cfg.progress,
+                          speed_range=(cfg.demos.speed_min, cfg.demos.speed_max))
     demos.save(data, path)
     m = data["meta"]
     _say(f"[demos] wrote {path}: {m['episodes']} episodes ({m['attempts']} attempted, missing {m['missing']}), "

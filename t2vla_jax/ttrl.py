@@ -177,7 +177,8 @@ class Trainer:
             n_tok = logp.shape[1] // c
             logp_old = rec["log_prob"][idx].reshape(mb, -1)
             mask = jnp.repeat(chunk_mask[idx], n_tok, axis=1)
-            pg, diag = clipped_surrogate(logp, logp_old, advantages[idx], mask, t.clip_low, t.clip_high)
+            pg, diag = clipped_surrogate(logp, logp_old, advantages[idx], mask, t.clip_low, t.clip_high,
+                                         loss_agg=t.loss_agg)
             ent = policy.entropy(params, obs, aux).reshape(mb, -1)
             entropy = jnp.sum(jnp.where(mask, ent, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
             return pg - t.entropy_coef * entropy, {"pg_loss": pg, "entropy": entropy, **diag}
