@@ -255,3 +255,26 @@ def test_non_finite_rollout_is_dropped_not_propagated(self_trainer):
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(params))
     bad, _, _ = tr.update_phase(state, rec, jnp.ones((n, c), bool), adv)
     assert not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(bad))
+
+
+def test_one_update_moves_log_probs_with_the_advantage(env, base):
+    """The sign of the whole update path (surrogate, optimiser): tokens of positive-advantage rollouts
+    become more likely, those of negative ones less."""
+    cfg0, policy, params, stats = base
+    cfg = load_config(None, tiny_overrides(**{"ttrl.lr": 1e-3, "ttrl.entropy_coef": 0.0}))
+    tr = ttrl.Trainer(cfg, env, policy, stats)
+    state = tr.init_state(params, 0)
+    n, c = 4, 2
+    rng = np.random.default_rng(1)
+    obs = {"image": jnp.asarray(rng.integers(0, 255, (n, c, 32, 32, 3)), jnp.uint8),
+           "proprio": jnp.asarray(rng.normal(size=(n, c, 6)), jnp.float32),
+           "instruction": jnp.ones((n, c, 20), jnp.int32)}
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((n * c,) + x.shape[2:]), obs)
+    _, aux = policy.sample(params, flat, jax.random.PRNGKey(3), 1.6)
+    aux_nc = jax.tree_util.tree_map(lambda x: x.reshape((n, c) + x.shape[1:]), aux)
+    rec = {"obs": obs, "aux": aux_nc, "log_prob": aux_nc.log_prob}
+    adv = jnp.array([1.0, -1.0, 1.0, -1.0])
+    new_params, _, _ = tr.update_phase(state, rec, jnp.ones((n, c), bool), adv)
+    delta = (policy.log_prob(new_params, flat, aux) - policy.log_prob(params, flat, aux)).reshape(n, -1).mean(1)
+    delta = np.asarray(delta)
+    assert delta[[0, 2]].mean() > 0 > delta[[1, 3]].mean(), delta
