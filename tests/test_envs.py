@@ -71,17 +71,18 @@ def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
 
 def test_out_of_bounds_actions_are_clipped(goal):
     env, tasks, reset, step = goal
-    s = reset(jax.random.split(jax.random.PRNGKey(1), 2), jnp.zeros(2, jnp.int32), jnp.array([-1, -1]))
-    big = step(s, jnp.array([[9.0, -9.0, 9.0, 5.0, 5.0, 9.0, 9.0]] * 2))
-    unit = step(s, jnp.array([[1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0]] * 2))
+    # batch 4 everywhere in this module: every other batch size would compile reset and step again
+    s = reset(jax.random.split(jax.random.PRNGKey(1), 4), jnp.zeros(4, jnp.int32), jnp.full(4, -1))
+    big = step(s, jnp.array([[9.0, -9.0, 9.0, 5.0, 5.0, 9.0, 9.0]] * 4))
+    unit = step(s, jnp.array([[1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0]] * 4))
     np.testing.assert_array_equal(big.pipeline_state.qpos, unit.pipeline_state.qpos)
 
 
 def test_eval_initial_states_are_fixed_and_sampled_ones_vary(goal):
     env, tasks, reset, step = goal
-    keys = jax.random.split(jax.random.PRNGKey(2), 3)
-    a = reset(keys, jnp.array([0, 0, 0]), jnp.array([7, 7, -1]))
-    b = reset(jax.random.split(jax.random.PRNGKey(3), 3), jnp.array([0, 0, 0]), jnp.array([7, 7, -1]))
+    keys = jax.random.split(jax.random.PRNGKey(2), 4)
+    a = reset(keys, jnp.zeros(4, jnp.int32), jnp.array([7, 7, -1, -1]))
+    b = reset(jax.random.split(jax.random.PRNGKey(3), 4), jnp.zeros(4, jnp.int32), jnp.array([7, 7, -1, -1]))
     q_a, q_b = np.asarray(a.pipeline_state.qpos), np.asarray(b.pipeline_state.qpos)
     np.testing.assert_array_equal(q_a[0], q_b[0])  # init index 7: independent of the key
     np.testing.assert_array_equal(q_a[0], q_a[1])
@@ -113,7 +114,7 @@ def test_predicates_on_hand_set_states():
 
 def test_success_of_a_real_state_set_by_hand(goal):
     env, tasks, reset, step = goal
-    s = reset(jax.random.split(jax.random.PRNGKey(4), 1), jnp.array([0]), jnp.array([0]))
+    s = reset(jax.random.split(jax.random.PRNGKey(4), 4), jnp.zeros(4, jnp.int32), jnp.zeros(4, jnp.int32))
     data = jax.tree_util.tree_map(lambda x: x[0], s.pipeline_state)
     plate = env.entity_names.index("plate")
     pos, *_ = env.entity_state(data)

@@ -88,7 +88,7 @@ def test_sft_overfits_one_demonstration(discrete):
 
 
 def test_bad_config():
-    with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'base'\]"):
+    with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'small', 'base'\]"):
         DiscretePolicy(size="huge")
 
 
