@@ -62,6 +62,12 @@ def test_killed_run_resumes_to_the_same_result(setup):
     full = root / "full"
     r = subprocess.run(_cmd(overrides, full), env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
+    # the run folder: resolved config, evaluations, TensorBoard events, plots, the before/after table
+    for rel in ("config.yaml", "result.json", "eval/epoch_0000.json", "eval/epoch_0006.md",
+                "plots/learning_curves.png", "plots/confidence_vs_success.png", "confidence_vs_success.json"):
+        assert (full / rel).exists(), rel
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(full / "tb" / "ttrl"))
+    assert "| before | 0 |" in r.stdout and "| after | 6 |" in r.stdout
 
     cut = root / "cut"
     p = subprocess.Popen(_cmd(overrides, cut), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
