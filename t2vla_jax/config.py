@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any
 
 import yaml
 
@@ -215,12 +214,6 @@ def _file_chain(path: str, depth: int = 0) -> list[dict]:
     return _file_chain(os.path.join(os.path.dirname(path), parent), depth + 1) + [data]
 
 
-def from_dict(data: dict) -> Config:
-    cfg = _merge(Config(), data)
-    validate(cfg)
-    return cfg
-
-
 # -------------------------------------------------------------------------------------------------
 def _check_type(name, value, types, desc):
     if isinstance(value, bool) and bool not in types:
@@ -370,7 +363,3 @@ def describe() -> str:
 def dump(cfg: Config, path: str) -> None:
     with open(path, "w") as f:
         yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
-
-
-def as_jsonable(x: Any):
-    return dataclasses.asdict(x) if dataclasses.is_dataclass(x) else x

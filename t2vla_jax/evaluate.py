@@ -30,6 +30,11 @@ def n_chunks_for(env, chunk: int, max_steps: int | None) -> int:
     return (steps + chunk - 1) // chunk
 
 
+def video_episodes(n_tasks: int, n_inits: int, n_videos: int) -> list[int]:
+    """The episodes filmed: each task's first initial state, up to ``n_videos`` (task-major order)."""
+    return [t * n_inits for t in range(n_tasks)][:n_videos]
+
+
 def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0):
     """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
     episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i)."""
@@ -38,8 +43,7 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)
     inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks)
-    # one video per task (its first initial state), up to n_videos
-    video_idx = jnp.asarray([t * n_inits for t in range(n_tasks)][:n_videos], jnp.int32)
+    video_idx = jnp.asarray(video_episodes(n_tasks, n_inits, n_videos), jnp.int32)
 
     @jax.jit
     def evaluate(params):

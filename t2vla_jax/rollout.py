@@ -23,7 +23,7 @@ from t2vla_jax.actions import ActionStats
 
 
 def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: int, greedy: bool = False,
-            temperature=1.0, ref_params=None, record_obs: bool = True, record_qpos: bool = False):
+            temperature=1.0, ref_params=None, record_qpos: bool = False):
     """Run ``n_chunks`` chunks from the batched env ``state``; returns (final state, records dict)."""
     step = jax.vmap(lambda s, a: env.step(s, a, observe=False))
     observe = jax.vmap(env.observe)
@@ -54,8 +54,7 @@ def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: in
         if not greedy:
             out["aux"] = aux
             out["log_prob"] = aux.log_prob
-            if record_obs:
-                out["obs"] = obs
+            out["obs"] = obs
             if ref_params is not None:
                 out["kl"] = jnp.sum(policy.kl(params, ref_params, obs, aux), axis=-1)
         return state, out

@@ -167,8 +167,8 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
     with open(os.path.join(out, f"{tag}.md"), "w") as f:
         f.write(evaluate.markdown_table(summary, f"{tag}: {cfg.policy.kind} policy on {env.suite.name}") + "\n")
     if n_videos and qpos is not None:
-        _videos(cfg, env, np.asarray(qpos), np.asarray(first)[[t * cfg.eval.inits for t in range(env.n_tasks)][:n_videos]],
-                success[[t * cfg.eval.inits for t in range(env.n_tasks)][:n_videos]], tag)
+        idx = evaluate.video_episodes(env.n_tasks, cfg.eval.inits, n_videos)
+        _videos(cfg, env, np.asarray(qpos), np.asarray(first)[idx], success[idx], tag)
     return summary
 
 

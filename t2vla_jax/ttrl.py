@@ -104,6 +104,11 @@ def perturb_success(success, mode, key):
     return jnp.select([mode == 1, mode == 2], [~success, noise], success)
 
 
+def epoch_keys(rng):
+    """The epoch's keys, derived once from the state's: (next rng, start, rollout, update, success noise)."""
+    return jax.random.split(rng, 5)
+
+
 class Trainer:
     """Builds the epoch function for one (config, env, policy, action statistics)."""
 
@@ -198,7 +203,7 @@ class Trainer:
     def rollout_phase(self, state: TrainState, success_transform=0):
         """Phase 1: sample the groups and roll them out; the effective horizons."""
         t, chunk = self.t, self.chunk
-        _, k_start, k_roll, _, k_noise = jax.random.split(state.rng, 5)
+        _, k_start, k_roll, _, k_noise = epoch_keys(state.rng)
         start, task_ids, group_ids = self._start_states(k_start)
         _, rec = rollout(self.env, self.policy, state.params, self.stats, start, k_roll, n_chunks=self.n_chunks,
                          temperature=t.temperature, ref_params=state.ref_params)
@@ -226,7 +231,7 @@ class Trainer:
         return pool, s, {"lengths": lengths, "chunk_mask": chunk_mask, "env_success": env_success, "conf": conf}
 
     def update_phase(self, state: TrainState, rec, chunk_mask, advantages):
-        k_upd = jax.random.split(state.rng, 5)[3]
+        k_upd = epoch_keys(state.rng)[3]
         return self._update(state, rec, chunk_mask, advantages, k_upd)
 
     def _epoch(self, state: TrainState, success_transform=0):
@@ -235,7 +240,7 @@ class Trainer:
         pool, s, aux = self.scoring_phase(state, rec)
         lengths, chunk_mask, env_success, conf = aux["lengths"], aux["chunk_mask"], aux["env_success"], aux["conf"]
         params, opt_state, diag = self.update_phase(state, rec, chunk_mask, s.advantage)
-        rng = jax.random.split(state.rng, 5)[0]
+        rng = epoch_keys(state.rng)[0]
         task_ids = rec["task_ids"]
         n_tok = rec["log_prob"].shape[-1]
         kl_token = jnp.sum(jnp.where(chunk_mask, rec["kl"], 0.0)) / jnp.maximum(jnp.sum(chunk_mask) * n_tok, 1)
