@@ -73,8 +73,12 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             curve.append({"steps": step, "success": float(success.mean()),
                           "params": jax.tree_util.tree_map(np.asarray, params), "per_episode": success})
             log(f"{suite}/{name}: {step} steps, success {success.mean():.3f} ({time.time() - t1:.0f} s)")
-            above = success.mean() > spec["band"][1] and len(curve) >= 2
-            return above or time.time() > deadline  # above the band: more training only moves away from it
+            lo, hi = spec["band"]
+            # _pick keeps the first checkpoint inside the band, so training past it cannot change the pick;
+            # above the band, more training only moves away from it.
+            inside = lo <= success.mean() <= hi
+            above = success.mean() > hi and len(curve) >= 2
+            return inside or above or time.time() > deadline
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
                   log_every=eval_every, seed=seed, on_params=on_params)
