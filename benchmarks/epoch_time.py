@@ -67,35 +67,43 @@ def main(argv=None):
     tr = Trainer(cfg, env, policy, stats)
     state = tr.init_state(params, 0)
 
+    result = {
+        "suite": args.suite, "policy": args.policy, "size": args.size, "rollouts": tr.n_rollouts,
+        "max_steps": tr.t_max, "backend": jax.default_backend(), "device": str(jax.devices()[0].device_kind),
+        "jax": jax.__version__, "host": platform.node(), "cpus": os.cpu_count(),
+    }
+
+    def record(**values):
+        # Each figure is printed and written as soon as it is measured, so a run cut short by a time
+        # limit still reports what it reached (the whole benchmark compiles four functions).
+        result.update({k: round(v, 4) for k, v in values.items()})
+        print(json.dumps(values), flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump(result, f, indent=1)
+
     t0 = time.perf_counter()
     jax.block_until_ready(tr.epoch(state, 0))
-    compile_s = time.perf_counter() - t0
+    record(compile_s=time.perf_counter() - t0)
     epoch_s = _time(lambda: tr.epoch(state, 0), args.repeats)
+    record(epoch_s=epoch_s, epochs_300_min=300 * epoch_s / 60)
 
     roll = jax.jit(tr.rollout_phase)
     score = jax.jit(tr.scoring_phase)
     upd = jax.jit(tr.update_phase)
     rec = jax.block_until_ready(roll(state))
-    _, s, aux = jax.block_until_ready(score(state, rec))
-    jax.block_until_ready(upd(state, rec, aux["chunk_mask"], s.advantage))
     rollout_s = _time(lambda: roll(state), args.repeats)
+    record(rollout_s=rollout_s, control_steps_per_s=tr.n_rollouts * tr.t_max / rollout_s)
+    _, s, aux = jax.block_until_ready(score(state, rec))
     scoring_s = _time(lambda: score(state, rec), args.repeats)
+    record(scoring_s=scoring_s)
+    jax.block_until_ready(upd(state, rec, aux["chunk_mask"], s.advantage))
     update_s = _time(lambda: upd(state, rec, aux["chunk_mask"], s.advantage), args.repeats)
-    steps = tr.n_rollouts * tr.t_max
-    result = {
-        "suite": args.suite, "policy": args.policy, "size": args.size, "rollouts": tr.n_rollouts,
-        "max_steps": tr.t_max, "compile_s": round(compile_s, 2), "epoch_s": round(epoch_s, 4),
-        "rollout_s": round(rollout_s, 4), "scoring_s": round(scoring_s, 4), "update_s": round(update_s, 4),
-        "control_steps_per_s": round(steps / rollout_s, 1), "backend": jax.default_backend(),
-        "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "host": platform.node(),
-        "cpus": os.cpu_count(), "epochs_300_min": round(300 * epoch_s / 60, 2),
-    }
+    record(update_s=update_s)
+    compile_s = result["compile_s"]
     print(json.dumps(result, indent=1))
     print(f"\n{'phase':10} {'seconds':>9}\n{'rollout':10} {rollout_s:9.3f}\n{'scoring':10} {scoring_s:9.3f}\n"
           f"{'update':10} {update_s:9.3f}\n{'epoch':10} {epoch_s:9.3f}\n{'compile':10} {compile_s:9.1f}")
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
 
 
 if __name__ == "__main__":

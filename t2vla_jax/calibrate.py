@@ -11,7 +11,8 @@ SFT budget (number of steps) is *calibrated*: the first evaluated checkpoint ins
 else the one closest to it. (This selects the budget on the evaluation states, which is what "calibrate
 the base" means here; the T²VLA runs that start from a base never see success.) Every kept base is saved
 with ``checkpoint.save_policy`` under ``OUT/<suite>_<regime>`` with its evaluation table and the whole
-success-vs-steps curve in ``calibration.json``.
+success-vs-steps curve in ``calibration.json``; ``OUT/bases.json`` indexes every base in ``OUT``. Several
+suites at once on one GPU: ``scripts/gpu/calibrate_suites.sh``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,14 @@ def _pick(curve, band):
         return inside[0]
     centre = (lo + hi) / 2
     return min(curve, key=lambda c: (min(abs(c["success"] - lo), abs(c["success"] - hi)), abs(c["success"] - centre)))
+
+
+def stop_training(success: float, band: tuple[float, float], n_evals: int) -> bool:
+    """Whether a regime's SFT can stop after an evaluation: ``_pick`` keeps the first checkpoint inside
+    the band, so training past it cannot change the pick; above the band (after the first evaluation),
+    more training only moves away from it."""
+    lo, hi = band
+    return lo <= success <= hi or (success > hi and n_evals >= 2)
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
@@ -73,12 +82,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             curve.append({"steps": step, "success": float(success.mean()),
                           "params": jax.tree_util.tree_map(np.asarray, params), "per_episode": success})
             log(f"{suite}/{name}: {step} steps, success {success.mean():.3f} ({time.time() - t1:.0f} s)")
-            lo, hi = spec["band"]
-            # _pick keeps the first checkpoint inside the band, so training past it cannot change the pick;
-            # above the band, more training only moves away from it.
-            inside = lo <= success.mean() <= hi
-            above = success.mean() > hi and len(curve) >= 2
-            return inside or above or time.time() > deadline
+            return stop_training(float(success.mean()), spec["band"], len(curve)) or time.time() > deadline
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
                   log_every=eval_every, seed=seed, on_params=on_params)
@@ -107,6 +111,31 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
     return results
 
 
+def write_index(out: str) -> dict:
+    """``OUT/bases.json``: every base folder under ``out`` (this run's and earlier ones) with its success,
+    CI, demonstrations, pace range, band and success-vs-steps curve, read back from the folders."""
+    index = {}
+    for name in sorted(os.listdir(out)):
+        path = os.path.join(out, name)
+        if not os.path.exists(os.path.join(path, "calibration.json")):
+            continue
+        with open(os.path.join(path, "policy.json")) as f:
+            meta = json.load(f)
+        with open(os.path.join(path, "eval.json")) as f:
+            overall = json.load(f)["overall"]
+        with open(os.path.join(path, "calibration.json")) as f:
+            calib = json.load(f)
+        index.setdefault(meta["suite"], {})[meta["regime"]] = {
+            "steps": calib["chosen_steps"], "success": overall["rate"], "ci95": overall["ci95"],
+            "per_task": meta["demos"]["per_task"],
+            # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
+            "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],
+            "curve": calib["curve"]}
+    with open(os.path.join(out, "bases.json"), "w") as f:
+        json.dump(index, f, indent=1)
+    return index
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suites", nargs="+", default=["spatial", "object", "goal", "long"])
@@ -117,9 +146,10 @@ def main(argv=None):
     p.add_argument("--fewshot", type=int, default=5)
     p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
     p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
-    p.add_argument("--speed-min", type=float, default=0.55, help="experts' pace factor range (demos)")
+    p.add_argument("--speed-min", type=float, default=0.9,
+                   help="experts' pace factor range of the demos (0.9-1.0 gave better discrete bases than 0.55-1.0)")
     p.add_argument("--speed-max", type=float, default=1.0)
-    p.add_argument("--max-steps", type=int, default=4000)
+    p.add_argument("--max-steps", type=int, default=6000)
     p.add_argument("--eval-every", type=int, default=500)
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--lr", type=float, default=3e-4)
@@ -147,8 +177,7 @@ def main(argv=None):
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
                                        deadline=deadline, log=log)
-        with open(os.path.join(args.out, "bases.json"), "a") as f:
-            f.write(json.dumps({suite: table[suite]}) + "\n")
+        write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'success':>8}  95% CI")
     for suite, res in table.items():
         for name, r in res.items():

@@ -1,5 +1,6 @@
 """Figures of a run (matplotlib, Agg): learning curves, the confidence-vs-success scatter (paper Fig. 3),
-trajectory projections with the elected expert (Appendix I) and the SFT loss curve."""
+trajectory projections with the elected expert (Appendix I), the SFT loss curve, and several runs' curves
+side by side (``compare_runs``: T²VLA beside the oracle)."""
 
 from __future__ import annotations
 
@@ -107,6 +108,43 @@ def loss_curve(losses, path: str, title: str = "SFT loss") -> str:
     ax.set_yscale("log")
     ax.set_xlabel("step")
     ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def compare_runs(runs: dict[str, tuple[list[dict], list[dict]]], path: str, window: int = 10) -> str:
+    """Runs side by side: ``runs`` maps a label to (per-epoch rows, evals), as ``learning_curves`` takes.
+    Eval success carries its 95% CI when the evals have ``ci95``; noisy per-epoch series are shown raw
+    (thin) and as a ``window``-epoch running mean (thick)."""
+    panels = [("train_success", "train-rollout success (T = sampling)"), ("reward", "proxy reward"),
+              ("confidence", "confidence c"), ("kl", "KL to SFT (per token)")]
+    fig, axes = plt.subplots(1, 1 + len(panels), figsize=(4 * (1 + len(panels)), 3.6))
+    for i, (label, (rows, evals)) in enumerate(runs.items()):
+        colour = f"C{i}"
+        ax = axes[0]
+        if evals:
+            ep = [e["epoch"] for e in evals]
+            ax.plot(ep, [100 * e["success"] for e in evals], "o-", color=colour, label=label)
+            if all("ci95" in e for e in evals):
+                ax.fill_between(ep, [100 * e["ci95"][0] for e in evals], [100 * e["ci95"][1] for e in evals],
+                                color=colour, alpha=0.15)
+        ep = np.asarray([r["epoch"] for r in rows])
+        for ax, (key, _) in zip(axes[1:], panels):
+            if not rows or key not in rows[0]:
+                continue
+            y = np.asarray([r[key] for r in rows], float)
+            ax.plot(ep, y, color=colour, lw=0.5, alpha=0.4)
+            if y.size >= window:
+                ax.plot(ep[window - 1:], np.convolve(y, np.ones(window) / window, "valid"), color=colour, lw=2,
+                        label=label)
+    axes[0].set_title("eval success (%), 95% CI")
+    axes[0].legend()
+    for ax, (_, title) in zip(axes[1:], panels):
+        ax.set_title(title)
+    for ax in axes:
+        ax.set_xlabel("epoch")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
