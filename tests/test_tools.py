@@ -90,3 +90,36 @@ def test_compare_runs_plots_and_tabulates(tmp_path):
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "compare_runs.py"), "--out", str(out),
                           str(tmp_path / "a")], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "LABEL=RUN_FOLDER" in bad.stderr
+
+
+@pytest.mark.parametrize("name", sorted(d for d in os.listdir(os.path.join(ROOT, "bases"))
+                                        if os.path.isdir(os.path.join(ROOT, "bases", d))))
+def test_shipped_base_loads_and_acts(name):
+    """A shipped base restores into a freshly initialised policy of its recorded config and its greedy
+    chunk is finite and inside the normalised range (no environment, so no MJX compile)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from envs.tokenizer import MAX_TOKENS
+    from t2vla_jax import checkpoint
+    from t2vla_jax.actions import ActionStats
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.policies import make_policy
+
+    path = os.path.join(ROOT, "bases", name)
+    meta = checkpoint.load_policy_meta(path)
+    assert f"{meta['suite']}_{meta['regime']}" == name
+    policy = make_policy(PolicyConfig(**meta["policy"]))
+    s = meta["image_size"]
+    spec = {"image": ((s, s, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((MAX_TOKENS,), jnp.int32)}
+    like = policy.init(jax.random.PRNGKey(1), spec)
+    params = checkpoint.load_policy(path, like)
+    assert jax.tree_util.tree_structure(params) == jax.tree_util.tree_structure(like)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(like)))
+    ActionStats.from_json(meta["action_stats"])
+    obs = {"image": jnp.zeros((2, s, s, 3), jnp.uint8), "proprio": jnp.zeros((2, 6)),
+           "instruction": jnp.ones((2, MAX_TOKENS), jnp.int32)}
+    chunk = np.asarray(policy.greedy(params, obs))
+    assert chunk.shape == (2, meta["policy"]["horizon"], 7)
+    assert np.isfinite(chunk).all() and np.abs(chunk).max() <= 1.0 + 1e-5
