@@ -22,7 +22,6 @@ os.environ["T2VLA_NO_COMPILE_CACHE"] = "1"
 
 import t2vla_jax  # noqa: E402,F401
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 
@@ -36,7 +35,7 @@ def _time(fn, repeats):
 
 
 def main(argv=None):
-    from envs.env import make_suite
+    from envs.env import make_suite, observation_spec
     from t2vla_jax.actions import ActionStats
     from t2vla_jax.config import load_config
     from t2vla_jax.policies import make_policy
@@ -59,8 +58,7 @@ def main(argv=None):
     cfg = load_config(None, over)
     env = make_suite(args.suite)[0]
     policy = make_policy(cfg.policy)
-    spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
-    params = policy.init(jax.random.PRNGKey(0), spec)
+    params = policy.init(jax.random.PRNGKey(0), observation_spec(cfg.env.image_size))
     acts = np.random.default_rng(0).uniform(-1, 1, (512, 7))
     acts[:, 3:5] = 0
     stats = ActionStats.from_actions(acts)

@@ -38,6 +38,12 @@ ACTION_SIZE = 7
 WRIST_CAMERA = ([0.0, 0.0, 0.0], [0.0, 0.001, -1.0], 80)  # looking down, relative to the gripper; fov
 
 
+def observation_spec(image_size: int) -> dict:
+    """{key: (shape, dtype)} of one camera observation, as ``Policy.init`` takes it (no model is built)."""
+    return {"image": ((image_size, image_size, 3), jnp.uint8), "proprio": ((6,), jnp.float32),
+            "instruction": ((tokenizer.MAX_TOKENS,), jnp.int32)}
+
+
 class ManipulationEnv(Env):
     """All ten tasks of a suite in one MJX model; the task is chosen per episode (``State.info``)."""
 

@@ -35,9 +35,13 @@ def video_episodes(n_tasks: int, n_inits: int, n_videos: int) -> list[int]:
     return [t * n_inits for t in range(n_tasks)][:n_videos]
 
 
-def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0):
+def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0,
+                   sample: bool = False):
     """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
-    episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i)."""
+    episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i).
+
+    ``sample=True`` evaluates the sampling policy instead of the greedy one: ``evaluate(params,
+    temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level)."""
     chunk = policy.horizon
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
@@ -46,11 +50,11 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     video_idx = jnp.asarray(video_episodes(n_tasks, n_inits, n_videos), jnp.int32)
 
     @jax.jit
-    def evaluate(params):
+    def evaluate(params, temperature=1.0, key=jax.random.PRNGKey(0)):
         keys = jax.random.split(jax.random.PRNGKey(0), tasks.shape[0])  # unused: the inits are fixed
         state = jax.vmap(env.reset_to)(keys, tasks, inits)
-        _, rec = rollout(env, policy, params, stats, state, jax.random.PRNGKey(0), n_chunks=n_chunks,
-                         greedy=True, record_qpos=n_videos > 0)
+        _, rec = rollout(env, policy, params, stats, state, key, n_chunks=n_chunks, greedy=not sample,
+                         temperature=temperature, record_qpos=n_videos > 0)
         limit = horizon_chunks(state.info["horizon"], chunk, n_chunks) * chunk
         success = success_within(rec["success"], limit)
         t = jnp.arange(rec["success"].shape[1])[None]

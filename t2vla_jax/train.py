@@ -42,12 +42,9 @@ def _env(cfg):
 
 
 def _obs_spec(cfg):
-    import jax.numpy as jnp
+    from envs.env import observation_spec
 
-    from envs.tokenizer import MAX_TOKENS
-
-    s = cfg.env.image_size
-    return {"image": ((s, s, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((MAX_TOKENS,), jnp.int32)}
+    return observation_spec(cfg.env.image_size)
 
 
 def _progress(cfg, total, desc):

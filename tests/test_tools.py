@@ -1,5 +1,6 @@
 """The calibration's selection rules and index, and the run-comparison script (no compilation)."""
 
+import functools
 import json
 import os
 import subprocess
@@ -92,6 +93,19 @@ def test_compare_runs_plots_and_tabulates(tmp_path):
     assert bad.returncode != 0 and "LABEL=RUN_FOLDER" in bad.stderr
 
 
+@functools.lru_cache(maxsize=None)
+def _jitted_policy(policy_items: tuple):
+    """One policy object and one jitted greedy per policy config, so bases sharing a config (the three
+    discrete ones) share one compile."""
+    import jax
+
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.policies import make_policy
+
+    policy = make_policy(PolicyConfig(**dict(policy_items)))
+    return policy, jax.jit(policy.greedy)
+
+
 @pytest.mark.parametrize("name", sorted(d for d in os.listdir(os.path.join(ROOT, "bases"))
                                         if os.path.isdir(os.path.join(ROOT, "bases", d))))
 def test_shipped_base_loads_and_acts(name):
@@ -101,25 +115,23 @@ def test_shipped_base_loads_and_acts(name):
     import jax.numpy as jnp
     import numpy as np
 
+    from envs.env import observation_spec
     from envs.tokenizer import MAX_TOKENS
     from t2vla_jax import checkpoint
     from t2vla_jax.actions import ActionStats
-    from t2vla_jax.config import PolicyConfig
-    from t2vla_jax.policies import make_policy
 
     path = os.path.join(ROOT, "bases", name)
     meta = checkpoint.load_policy_meta(path)
     assert f"{meta['suite']}_{meta['regime']}" == name
-    policy = make_policy(PolicyConfig(**meta["policy"]))
+    policy, greedy = _jitted_policy(tuple(sorted(meta["policy"].items())))
     s = meta["image_size"]
-    spec = {"image": ((s, s, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((MAX_TOKENS,), jnp.int32)}
-    like = policy.init(jax.random.PRNGKey(1), spec)
+    like = policy.init(jax.random.PRNGKey(1), observation_spec(s))
     params = checkpoint.load_policy(path, like)
     assert jax.tree_util.tree_structure(params) == jax.tree_util.tree_structure(like)
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(like)))
     ActionStats.from_json(meta["action_stats"])
     obs = {"image": jnp.zeros((2, s, s, 3), jnp.uint8), "proprio": jnp.zeros((2, 6)),
            "instruction": jnp.ones((2, MAX_TOKENS), jnp.int32)}
-    chunk = np.asarray(policy.greedy(params, obs))
+    chunk = np.asarray(greedy(params, obs))
     assert chunk.shape == (2, meta["policy"]["horizon"], 7)
     assert np.isfinite(chunk).all() and np.abs(chunk).max() <= 1.0 + 1e-5
