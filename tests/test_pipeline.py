@@ -135,6 +135,18 @@ def test_evaluator(env, base):
     assert "press_button" in evaluate.markdown_table(s)
 
 
+def test_sampling_evaluator_temperature_and_key_are_live(env, base):
+    """The sampling evaluator (scripts/sampling_gap.py) is one compile for every temperature and key:
+    near-zero temperature decodes the argmax whatever the key; at 1.6 the key changes the episode."""
+    cfg, policy, params, stats = base
+    run = evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS, n_videos=1, sample=True)
+    k1, k2 = jax.random.PRNGKey(1), jax.random.PRNGKey(2)
+    cold = [np.asarray(run(params, 1e-4, k)[2]) for k in (k1, k2)]
+    np.testing.assert_allclose(cold[0], cold[1], atol=1e-6)
+    hot = [np.asarray(run(params, 1.6, k)[2]) for k in (k1, k2)]
+    assert np.abs(hot[0] - hot[1]).max() > 1e-3
+
+
 @pytest.fixture(scope="module")
 def self_trainer(env, base):
     cfg, policy, params, stats = base
