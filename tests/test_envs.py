@@ -154,11 +154,15 @@ def test_goal_expert_succeeds_at_batch_64(goal_expert_rollouts):
 
 def test_same_seed_same_episode(goal_expert_rollouts):
     env, f, keys, task_id, init, traj = goal_expert_rollouts
-    _, again = f(keys, task_id, init)
-    np.testing.assert_array_equal(np.asarray(again["qpos"]), traj["qpos"])
-    # Demonstrations differ in pace and path: two episodes of the same task and init state differ.
-    _, other = f(jax.random.split(jax.random.PRNGKey(9), keys.shape[0]), task_id, init)
-    assert not np.allclose(np.asarray(other["action"]), traj["action"])
+    # One more batch (one rollout of 64 on the CPU is ~40 s): its first half repeats the first run's
+    # keys, its second half draws new ones, for the same tasks and initial states.
+    half = keys.shape[0] // 2
+    mixed = jnp.concatenate([keys[:half], jax.random.split(jax.random.PRNGKey(9), keys.shape[0] - half)])
+    _, again = f(mixed, task_id, init)
+    np.testing.assert_array_equal(np.asarray(again["qpos"])[:half], traj["qpos"][:half])
+    # Demonstrations differ in pace and path: episodes of the same task and init state with other keys differ.
+    other, first = np.asarray(again["action"])[half:], traj["action"][half:]
+    assert all(not np.allclose(a, b) for a, b in zip(other, first))
 
 
 # The long suite (the hardest plans) on CPU; spatial and object are covered by the 50-init expert table
