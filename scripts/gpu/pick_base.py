@@ -22,6 +22,7 @@ def score(path):
 candidates = [p for p in sys.argv[1:] if os.path.exists(os.path.join(p, "eval.json"))]
 if not candidates:
     sys.exit("no candidate base has an eval.json")
-for p in candidates:
-    print(f"{p}: success {score(p)[1]:.3f}, {-score(p)[0]:.3f} outside the band", file=sys.stderr)
-print(max(candidates, key=score))
+scores = {p: score(p) for p in candidates}
+for p, (neg_distance, success) in scores.items():
+    print(f"{p}: success {success:.3f}, {-neg_distance:.3f} outside the band", file=sys.stderr)
+print(max(candidates, key=scores.get))
