@@ -49,7 +49,7 @@ def stop_training(success: float, band: tuple[float, float], n_evals: int) -> bo
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log):
+                    deadline, log, ema_decay=0.0, tag=""):
     import jax
     import numpy as np
 
@@ -85,7 +85,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             return stop_training(float(success.mean()), spec["band"], len(curve)) or time.time() > deadline
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
-                  log_every=eval_every, seed=seed, on_params=on_params)
+                  log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay)
         if not curve:
             continue
         best = _pick(curve, spec["band"])
@@ -94,9 +94,10 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
                 "tasks": list(env.suite.task_names), "image_size": env.image_size,
                 "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
                           "speed_range": list(speed_range)},
-                "sft": {"steps": best["steps"], "batch_size": batch_size, "lr": lr}, "regime": name,
+                "sft": {"steps": best["steps"], "batch_size": batch_size, "lr": lr, "ema_decay": ema_decay},
+                "regime": name, "tag": tag,
                 "band": spec["band"]}
-        path = os.path.join(out, f"{suite}_{name}")
+        path = os.path.join(out, f"{suite}_{name}{tag}")
         checkpoint.save_policy(path, best["params"], meta)
         with open(os.path.join(path, "eval.json"), "w") as f:
             json.dump(summary, f, indent=1)
@@ -125,7 +126,7 @@ def write_index(out: str) -> dict:
             overall = json.load(f)["overall"]
         with open(os.path.join(path, "calibration.json")) as f:
             calib = json.load(f)
-        index.setdefault(meta["suite"], {})[meta["regime"]] = {
+        index.setdefault(meta["suite"], {})[meta["regime"] + meta.get("tag", "")] = {
             "steps": calib["chosen_steps"], "success": overall["rate"], "ci95": overall["ci95"],
             "per_task": meta["demos"]["per_task"],
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
@@ -154,6 +155,9 @@ def main(argv=None):
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--inits", type=int, default=50)
+    p.add_argument("--ema-decay", type=float, default=0.0,
+                   help="keep and evaluate a moving average of the SFT weights (0 = off, e.g. 0.999)")
+    p.add_argument("--tag", default="", help="suffix of the base folders (OUT/<suite>_<regime><tag>)")
     p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -176,7 +180,7 @@ def main(argv=None):
                                        tasks=args.tasks, speed_range=(args.speed_min, args.speed_max), size=args.size,
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
-                                       deadline=deadline, log=log)
+                                       ema_decay=args.ema_decay, tag=args.tag, deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'success':>8}  95% CI")
     for suite, res in table.items():

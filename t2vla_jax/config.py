@@ -56,6 +56,7 @@ class SFTConfig:
     weight_decay: float = 1e-4
     warmup: int = 100
     log_every: int = 100
+    ema_decay: float = 0.0  # moving average of the weights, saved instead of the raw weights (0 = off)
     checkpoint: str | None = None  # where the SFT policy goes; default: <run_dir>/sft
 
 
@@ -292,6 +293,7 @@ def validate(cfg: Config) -> Config:
     _float("sft.lr", s.lr, 0, open_lo=True)
     _float("sft.weight_decay", s.weight_decay, 0)
     _int("sft.warmup", s.warmup, 0)
+    _float("sft.ema_decay", s.ema_decay, 0, 0.9999)
     _int("sft.log_every", s.log_every, 1)
 
     v = cfg.eval

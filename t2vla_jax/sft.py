@@ -1,6 +1,9 @@
 """Supervised fine-tuning by behaviour cloning on a demonstration dataset: the policy's own ``sft_loss``
 (cross-entropy over bins for discrete, flow matching for flow), Optax AdamW with warm-up + cosine decay and
-gradient clipping; ``log_every`` steps run as one jitted ``lax.scan`` on device."""
+gradient clipping; ``log_every`` steps run as one jitted ``lax.scan`` on device. Optionally an exponential
+moving average of the weights (``ema_decay`` > 0) is kept and returned instead of the raw weights: closed-loop
+success of these small policies swings by 10-25 points between checkpoints 500 steps apart (see
+docs/RESULTS.md), and averaging the weights is the usual remedy in behaviour cloning."""
 
 from __future__ import annotations
 
@@ -22,6 +25,14 @@ class SFTState:
     opt_state: optax.OptState
     rng: jax.Array
     step: jax.Array
+    ema_params: dict | None = None  # None when the weight average is off
+
+
+def ema_update(ema, params, step, decay: float):
+    """One step of the weight average. The decay ramps up as (1 + step) / (10 + step) towards ``decay`` so
+    the average does not stay anchored to the random initial weights early in training."""
+    d = jnp.minimum(decay, (1.0 + step) / (10.0 + step))
+    return optax.incremental_update(params, ema, step_size=1.0 - d)
 
 
 def make_optimizer(lr: float, weight_decay: float, warmup: int, total_steps: int, grad_clip: float = 1.0):
@@ -39,7 +50,7 @@ def shift_augment(images, rng, pad: int = 2):
     return jax.vmap(crop)(padded, offs)
 
 
-def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = True):
+def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = True, ema_decay: float = 0.0):
     def loss_fn(params, batch):
         return policy.sft_loss(params, batch)
 
@@ -52,14 +63,17 @@ def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = Tru
         loss, grads = jax.value_and_grad(loss_fn)(state.params, batch)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        return SFTState(params, opt_state, rng, state.step + 1), loss
+        ema = ema_update(state.ema_params, params, state.step, ema_decay) if ema_decay > 0 else None
+        return SFTState(params, opt_state, rng, state.step + 1, ema), loss
 
     return one
 
 
 def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_decay: float, warmup: int,
-          log_every: int, seed: int, augment: bool = True, on_log=None, on_params=None, params=None):
-    """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)).
+          log_every: int, seed: int, augment: bool = True, on_log=None, on_params=None, params=None,
+          ema_decay: float = 0.0):
+    """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)). With
+    ``ema_decay`` > 0 the returned (and ``on_params``') weights are the moving average of the weights.
 
     ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress);
     ``on_params(step, params)`` too, and training stops early if it returns True (calibration).
@@ -73,8 +87,10 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     if params is None:
         params = policy.init(k_init, obs_spec)
     optimizer = make_optimizer(lr, weight_decay, warmup, steps)
-    state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0))
-    one = make_sft_step(policy, optimizer, stats, batch_size, augment)
+    if not 0.0 <= ema_decay < 1.0:
+        raise ValueError(f"ema_decay must be in [0, 1) (0 = off), got {ema_decay}")
+    state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0), params if ema_decay > 0 else None)
+    one = make_sft_step(policy, optimizer, stats, batch_size, augment, ema_decay)
 
     @functools.partial(jax.jit, static_argnums=2)
     def block(state, dev, length):
@@ -91,6 +107,10 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
         done += n
         if on_log is not None:
             on_log(done, float(loss.mean()), n / max(time.time() - t0, 1e-9))
-        if on_params is not None and on_params(done, state.params):
+        if on_params is not None and on_params(done, _weights(state)):
             break
-    return state.params, (np.concatenate(losses) if losses else np.zeros((0,)))
+    return _weights(state), (np.concatenate(losses) if losses else np.zeros((0,)))
+
+
+def _weights(state: SFTState):
+    return state.params if state.ema_params is None else state.ema_params

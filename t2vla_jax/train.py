@@ -107,7 +107,7 @@ def run_sft(cfg, data=None):
 
     params, losses = sft.train(policy, data, steps=s.steps, batch_size=s.batch_size, lr=s.lr,
                                weight_decay=s.weight_decay, warmup=s.warmup, log_every=s.log_every,
-                               seed=cfg.seed, on_log=on_log)
+                               seed=cfg.seed, on_log=on_log, ema_decay=s.ema_decay)
     bar.close()
     log.close()
     meta = {"policy": cfg.to_dict()["policy"], "action_stats": data["meta"]["action_stats"],

@@ -6,7 +6,8 @@
 #   scripts/gpu/calibrate_suites.sh OUT_ROOT BUDGET_S "job ..." [calibrate args...]
 #   scripts/gpu/calibrate_suites.sh runs/calib 480 "spatial:discrete_full object goal long" --speed-min 0.9
 #
-# Each job writes OUT_ROOT/<suite>[_<tag>]/ (bases, calibration.log, bases.json, stdout.log).
+# Each job writes OUT_ROOT/<job, with ':' and ',' as '_'>/ (bases, calibration.log, bases.json, stdout.log),
+# so two jobs of one suite (e.g. "object:flow_fewshot object:discrete_1shot") do not share a folder.
 set -u
 root=$1; budget=$2; jobs=$3; shift 3
 n=$(wc -w <<< "$jobs")
@@ -16,7 +17,7 @@ for job in $jobs; do
   suite=${job%%:*}
   regimes=()
   [[ $job == *:* ]] && regimes=(--regimes ${job#*:}) && regimes=(${regimes[@]//,/ })
-  out=$root/$suite
+  out=$root/${job//[:,]/_}
   mkdir -p "$out"
   python3 -m t2vla_jax.calibrate --suites "$suite" "${regimes[@]}" --out "$out" --budget-s "$budget" "$@" \
     > "$out/stdout.log" 2>&1 &
