@@ -47,6 +47,8 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["ttrl.minibatches=3"])
     with pytest.raises(ConfigError, match="sft.lr must be a number"):
         load_config(None, ["sft.lr=fast"])
+    with pytest.raises(ConfigError, match=r"sft.ema_decay must be a number in \[0, 0.9999\]"):
+        load_config(None, ["sft.ema_decay=1.0"])
 
 
 def test_override_parsing():
