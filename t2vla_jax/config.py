@@ -75,6 +75,7 @@ class RewardConfig:
     similarity: str = "dtw"
     normalization: str = "per_task"
     per_batch_advantage: bool = False
+    kl_reduce: str = "sum"  # Eq. 12 as written; "mean" divides the KL sum by the effective horizon
 
 
 @dataclasses.dataclass
@@ -252,6 +253,7 @@ def validate(cfg: Config) -> Config:
     """Raise ConfigError naming the first bad field and its allowed values."""
     from envs.tasks import SUITES, load_suite
     from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES
+    from t2vla_jax.reward import KL_REDUCTIONS
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
 
     _choice("stage", cfg.stage, STAGES)
@@ -307,6 +309,7 @@ def validate(cfg: Config) -> Config:
     _choice("reward.fusion", r.fusion, FUSION_STRATEGIES)
     _choice("reward.similarity", r.similarity, SIMILARITIES)
     _choice("reward.normalization", r.normalization, NORMALIZATIONS)
+    _choice("reward.kl_reduce", r.kl_reduce, KL_REDUCTIONS)
     _bool("reward.per_batch_advantage", r.per_batch_advantage)
 
     t = cfg.ttrl

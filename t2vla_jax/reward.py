@@ -18,6 +18,11 @@ Array = jax.Array
 
 FUSION_STRATEGIES = ("minmax", "static", "max_routing", "amf", "sigmoid", "zscore")
 REWARD_MODES = ("t2vla", "local_only", "global_only", "raw_confidence", "env_success")
+# How Eq. 12 reduces the per-step KL over a rollout: "sum" as the paper writes it, or "mean" over the
+# effective horizon (length-normalised like the confidence, Eq. 3). The sum grows with the rollout's length
+# and, over 100 epochs on spatial, reached three times the batch spread of the similarity reward
+# (docs/RESULTS.md); "mean" is the ablation that tests whether that matters.
+KL_REDUCTIONS = ("sum", "mean")
 SELF_REWARD_MODES = tuple(m for m in REWARD_MODES if m != "env_success")
 
 
@@ -124,10 +129,16 @@ def hybrid_reward(
     return jnp.asarray(env_success, jnp.float32)
 
 
-def kl_penalty(kl_per_step: Array, step_mask: Array, beta: Array | float) -> Array:
-    """The Eq. 12 term ``beta * sum_{t <= T_i} KL(pi(.|s_t) || pi_ref(.|s_t))`` of one trajectory.
+def kl_penalty(kl_per_step: Array, step_mask: Array, beta: Array | float, reduce: str = "sum") -> Array:
+    """The Eq. 12 term ``beta * sum_{t <= T_i} KL(pi(.|s_t) || pi_ref(.|s_t))`` of one trajectory
+    (``reduce="mean"``: divided by the effective horizon T_i, see ``KL_REDUCTIONS``).
 
     ``kl_per_step`` is (T,) or (T, ...) (e.g. per token; trailing axes are summed); the reward is
     ``r_sim - kl_penalty(...)``.
     """
-    return beta * masked_sum(kl_per_step, step_mask)
+    if reduce not in KL_REDUCTIONS:
+        raise ValueError(f"kl reduction must be one of {list(KL_REDUCTIONS)}, got {reduce!r}")
+    total = masked_sum(kl_per_step, step_mask)
+    if reduce == "mean":
+        total = total / jnp.maximum(jnp.sum(step_mask), 1)
+    return beta * total

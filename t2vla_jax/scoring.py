@@ -19,7 +19,8 @@ from flax import struct
 from t2vla_jax.dtw import minmax_normalize, pairwise_similarity
 from t2vla_jax.experts import ExpertPool, elect_local_experts
 from t2vla_jax.grpo import group_advantages
-from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES, fusion_weight, hybrid_reward, kl_penalty
+from t2vla_jax.reward import (FUSION_STRATEGIES, KL_REDUCTIONS, REWARD_MODES, fusion_weight, hybrid_reward,
+                              kl_penalty)
 
 Array = jax.Array
 
@@ -36,6 +37,7 @@ class ScoringConfig:
     similarity: str = "dtw"  # one of SIMILARITIES
     normalization: str = "per_task"  # per_task: bounds from this task's batch + pool; fixed: [-1, 1]
     per_batch_advantage: bool = False  # Eq. 13 over the whole batch instead of per group
+    kl_reduce: str = "sum"  # Eq. 12 over the rollout: one of reward.KL_REDUCTIONS
     advantage_eps: float = 1e-6
     fusion_eps: float = 1e-6
     dtw_unroll: int | str = "auto"  # lax.scan unroll of the wavefront (dtw.resolve_unroll)
@@ -47,6 +49,7 @@ class ScoringConfig:
             ("fusion", self.fusion, FUSION_STRATEGIES),
             ("similarity", self.similarity, SIMILARITIES),
             ("normalization", self.normalization, NORMALIZATIONS),
+            ("kl_reduce", self.kl_reduce, KL_REDUCTIONS),
         ):
             if value not in allowed:
                 raise ValueError(f"scoring.{field} must be one of {list(allowed)}, got {value!r}")
@@ -147,7 +150,7 @@ def score_rollouts(
     r_sim = hybrid_reward(sim_local, sim_pool, pool_valid, w, mode=cfg.mode, confidence=confidence,
                           env_success=env_success)
     # Eq. 12.
-    kl_pen = jax.vmap(kl_penalty, in_axes=(0, 0, None))(kl_per_step, step_mask, kl_coef)
+    kl_pen = jax.vmap(lambda k, m: kl_penalty(k, m, kl_coef, cfg.kl_reduce))(kl_per_step, step_mask)
     reward = r_sim - kl_pen
     # Phase 4: Eq. 13.
     adv = group_advantages(reward, group_ids, n_groups, cfg.advantage_eps, per_batch=cfg.per_batch_advantage,

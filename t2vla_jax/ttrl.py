@@ -43,7 +43,7 @@ class TrainState:
 def scoring_config(cfg) -> ScoringConfig:
     r = cfg.reward
     return ScoringConfig(mode=r.mode, fusion=r.fusion, similarity=r.similarity, normalization=r.normalization,
-                         per_batch_advantage=r.per_batch_advantage)
+                         per_batch_advantage=r.per_batch_advantage, kl_reduce=r.kl_reduce)
 
 
 def make_optimizer(t, total_updates: int):

@@ -47,6 +47,8 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["ttrl.minibatches=3"])
     with pytest.raises(ConfigError, match="sft.lr must be a number"):
         load_config(None, ["sft.lr=fast"])
+    with pytest.raises(ConfigError, match=r"reward.kl_reduce must be one of \['sum', 'mean'\]"):
+        load_config(None, ["reward.kl_reduce=max"])
     with pytest.raises(ConfigError, match=r"sft.ema_decay must be a number in \[0, 0.9999\]"):
         load_config(None, ["sft.ema_decay=1.0"])
 
@@ -111,3 +113,13 @@ def test_wilson_interval():
     lo, hi = wilson_interval(40, 50)
     assert lo == pytest.approx(0.6696, abs=1e-3) and hi == pytest.approx(0.8876, abs=1e-3)
     assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+
+
+def test_kl_reduction_reaches_the_scoring_phase():
+    from t2vla_jax.scoring import ScoringConfig
+    from t2vla_jax.ttrl import scoring_config
+
+    assert scoring_config(load_config(None, [])).kl_reduce == "sum"  # Eq. 12 as written is the default
+    assert scoring_config(load_config("configs/ablation_kl_mean.yaml", [])).kl_reduce == "mean"
+    with pytest.raises(ValueError, match="scoring.kl_reduce must be one of"):
+        ScoringConfig(kl_reduce="max")

@@ -95,6 +95,18 @@ def test_kl_penalty_sums_valid_steps():
     assert float(kl_penalty(jnp.array([1.0, 2.0]), jnp.array([True, True]), 0.02)) == pytest.approx(0.06)
 
 
+def test_kl_penalty_mean_divides_by_the_effective_horizon():
+    kl = jnp.array([[0.1, 0.2], [0.3, 0.4], [50.0, 50.0]])
+    assert float(kl_penalty(kl, jnp.array([True, True, False]), 0.5, "mean")) == pytest.approx(0.25)
+    # a rollout twice as long with the same per-step KL pays twice the sum but the same mean
+    short, long_ = jnp.arange(4) < 2, jnp.arange(4) < 4
+    assert float(kl_penalty(jnp.ones(4), long_, 1.0)) == pytest.approx(2 * float(kl_penalty(jnp.ones(4), short, 1.0)))
+    assert float(kl_penalty(jnp.ones(4), long_, 1.0, "mean")) == pytest.approx(float(kl_penalty(jnp.ones(4), short, 1.0, "mean")))
+    assert float(kl_penalty(jnp.ones(4), jnp.zeros(4, bool), 1.0, "mean")) == 0.0  # no valid step: 0, not NaN
+    with pytest.raises(ValueError, match=r"one of \['sum', 'mean'\]"):
+        kl_penalty(jnp.ones(4), long_, 1.0, "max")
+
+
 def test_jit_and_vmap():
     pool_conf = jnp.array([[-1.0, -2.0], [-3.0, -jnp.inf]])
     pool_valid = jnp.array([[True, True], [True, False]])
