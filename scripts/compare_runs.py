@@ -39,7 +39,7 @@ def main(argv=None):
     for spec in args.runs:
         if "=" not in spec:
             p.error(f"expected LABEL=RUN_FOLDER, got {spec!r}")
-        label, folder = spec.split("=", 1)
+        label, folder = spec.rsplit("=", 1)  # labels may hold "=" (T=1.0), folders rarely do
         runs[label] = load_run(folder)
     compare_runs(runs, args.out, window=args.window)
     print("| run | epoch | eval success | 95% CI | train success, first / last 10 epochs |\n| --- | ---: | ---: | --- | --- |")
