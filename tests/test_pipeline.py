@@ -101,26 +101,35 @@ def test_flow_sft_loss_goes_down(data):
     assert losses[-20:].mean() < 0.5 * losses[:5].mean()
 
 
+class _QuadraticPolicy:
+    """A stand-in policy with a two-number quadratic loss, so the real ``sft.train`` loop (batches,
+    augmentation, optimiser, weight average) runs in seconds instead of compiling a VLA twice."""
+
+    horizon = 8
+
+    def sft_loss(self, params, batch):
+        target = jnp.mean(batch["actions"]) + jnp.array([1.0, -2.0])
+        return jnp.sum((params["w"] - target) ** 2)
+
+
 def test_sft_weight_average_is_the_moving_average_of_the_raw_weights(data):
     """``ema_decay`` > 0 returns (and hands ``on_params``) the moving average of the very weights the raw
     run visits, with the ramped decay of ``sft.ema_update``; training itself is unchanged."""
-    cfg = load_config(None, tiny_overrides())
-    policy = make_policy(cfg.policy)
-    p0 = policy.init(jax.random.PRNGKey(3), _obs_spec())
-    kw = dict(steps=6, batch_size=8, lr=1e-3, weight_decay=0.0, warmup=1, log_every=1, seed=0, params=p0)
-    raw = []
+    policy = _QuadraticPolicy()
+    p0 = {"w": jnp.zeros(2)}
+    kw = dict(steps=6, batch_size=8, lr=0.3, weight_decay=0.0, warmup=1, log_every=1, seed=0, params=p0)
+    raw, seen = [], []
     final_raw, losses_raw = sft.train(policy, data, on_params=lambda s, p: raw.append(p) and False, **kw)
-    seen = []
     final_ema, losses_ema = sft.train(policy, data, ema_decay=0.5, on_params=lambda s, p: seen.append(p) and False, **kw)
     np.testing.assert_array_equal(losses_raw, losses_ema)
-    ema = p0
+    assert len(raw) == len(seen) == 6
+    ema = np.zeros(2)
     for step, p in enumerate(raw):
         d = min(0.5, (1 + step) / (10 + step))
-        ema = jax.tree_util.tree_map(lambda e, q, d=d: d * e + (1 - d) * q, ema, p)
-        for a, b in zip(jax.tree_util.tree_leaves(ema), jax.tree_util.tree_leaves(seen[step])):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
-    leaves = lambda t: np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(t)])  # noqa: E731
-    assert not np.allclose(leaves(final_ema), leaves(final_raw))  # it is an average, not the last weights
+        ema = d * ema + (1 - d) * np.asarray(p["w"])
+        np.testing.assert_allclose(np.asarray(seen[step]["w"]), ema, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(final_ema["w"]), ema, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(np.asarray(final_ema["w"]), np.asarray(final_raw["w"]))  # an average, not the last weights
     with pytest.raises(ValueError, match="ema_decay must be in"):
         sft.train(policy, data, ema_decay=1.0, **kw)
 
