@@ -11,7 +11,10 @@
 set -u
 root=$1; budget=$2; jobs=$3; shift 3
 n=$(wc -w <<< "$jobs")
-export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(python3 -c "print(round(0.9 / $n, 3))")}
+# Memory is taken on demand, capped per process: with preallocation, seven processes at 0.15 of an H100
+# (12 GB each) ran out of memory where five on demand under a 0.3 cap did not (docs/RESULTS.md).
+export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(python3 -c "print(round(min(0.9, 1.5 / $n), 3))")}
 pids=()
 for job in $jobs; do
   suite=${job%%:*}
