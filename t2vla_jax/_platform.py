@@ -93,8 +93,26 @@ def apply_cpu_deadlock_workaround() -> str:
         jax.devices()  # create the CPU client now, with a one-thread pool
     finally:
         os.sched_setaffinity(0, cpus)
+        _unpin_threads(cpus)
     status = "applied"
     return status
+
+
+def _unpin_threads(cpus) -> None:
+    """Give every thread of the process its full CPU set back. Threads that XLA started while the process
+    was pinned (the one-thread intra-op pool, PJRT's worker threads) inherited the single CPU and would
+    keep it: then every process would execute on the same core, and two test workers (pytest-xdist) or a
+    run beside its evaluation would share one core while the other idled. Their *number* is fixed at
+    creation, which is what avoids the deadlock; where they run is not."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # no procfs: nothing to do
+        return
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # the thread ended meanwhile
+            pass
 
 
 apply_cpu_deadlock_workaround()

@@ -20,6 +20,11 @@ def test_affinity_restored_and_backend_single_threaded_in_fresh_process():
         "import os; before = os.sched_getaffinity(0);"
         "import t2vla_jax; from t2vla_jax import _platform;"
         "assert os.sched_getaffinity(0) == before, 'affinity not restored';"
+        # every thread XLA started while pinned gets the full CPU set back, not only the main thread
+        "import jax, jax.numpy as jnp; (jnp.ones((64, 64)) @ jnp.ones((64, 64))).block_until_ready();"
+        "tids = [int(t) for t in os.listdir('/proc/self/task')];"
+        "bad = [t for t in tids if os.sched_getaffinity(t) != before];"
+        "assert not bad, f'threads still pinned: {len(bad)} of {len(tids)}';"
         "print(_platform.status)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
