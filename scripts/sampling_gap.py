@@ -2,8 +2,12 @@
 test-time RL rolls out with (what the update improves), on the same fixed evaluation states.
 
     python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 10 --temperatures 1.0 1.6
+    python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 10 --temperatures \
+        --decodes argmax smoothed:2 smoothed:4 mean      # discrete greedy decoding rules, same states
 
 A large gap means gains of the sampled policy need not show in the greedy evaluation (docs/RESULTS.md).
+Every row is evaluated on the same fixed states, so rows can be compared episode by episode (the JSON
+keeps each row's per-episode successes; ``paired`` counts the episodes one rule wins and the other loses).
 """
 import argparse
 import json
@@ -28,15 +32,25 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True, help="a policy folder written by calibrate or the sft stage")
     p.add_argument("--inits", type=int, default=50, help="fixed initial states per task")
-    p.add_argument("--temperatures", type=float, nargs="+", default=[1.0, 1.6])
+    p.add_argument("--temperatures", type=float, nargs="*", default=[1.0, 1.6])
+    p.add_argument("--decodes", nargs="+", default=None,
+                   help="discrete greedy decoding rules to evaluate: argmax, mean, smoothed:SIGMA_BINS "
+                        "(default: the base's own rule)")
     p.add_argument("--seeds", type=int, default=1, help="sampling seeds per temperature")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
 
     meta = checkpoint.load_policy_meta(args.base)
+    pcfg = PolicyConfig(**meta["policy"])
+    policy = make_policy(pcfg)
+    if args.decodes:
+        decodes = [(rule, _with_decode(pcfg, rule)) for rule in args.decodes]
+        for _, cfg in decodes:
+            make_policy(cfg)  # a bad rule fails here, before any compilation
+    else:
+        decodes = [(None, pcfg)]
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
-    policy = make_policy(PolicyConfig(**meta["policy"]))
     spec = observation_spec(meta["image_size"])
     params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), spec))
     stats = ActionStats.from_json(meta["action_stats"])
@@ -47,24 +61,46 @@ def main(argv=None):
         k, n = int(np.sum(success)), int(np.size(success))
         lo, hi = evaluate.wilson_interval(k, n)
         rows.append({"mode": mode, "successes": k, "episodes": n, "rate": k / n, "ci95": [lo, hi],
-                     "seconds": round(seconds, 1)})
+                     "seconds": round(seconds, 1), "per_episode": np.asarray(success, int).ravel().tolist()})
         print(f"{mode:16} {100 * k / n:5.1f}%  [{100 * lo:.1f}, {100 * hi:.1f}]  ({n} episodes, {seconds:.0f} s)",
               flush=True)
 
-    t0 = time.time()
-    record("greedy", np.asarray(evaluate.make_evaluator(env, policy, stats, **kw)(params)[0]), time.time() - t0)
+    for rule, cfg in decodes:
+        t0 = time.time()
+        success = np.asarray(evaluate.make_evaluator(env, make_policy(cfg), stats, **kw)(params)[0])
+        record("greedy" if rule is None else f"greedy {rule}", success, time.time() - t0)
     sampler = evaluate.make_evaluator(env, policy, stats, sample=True, **kw)
     for temperature in args.temperatures:
         for seed in range(args.seeds):
             t0 = time.time()
             success = np.asarray(sampler(params, temperature, jax.random.PRNGKey(seed))[0])
             record(f"T={temperature:g} seed {seed}", success, time.time() - t0)
+    base_row = rows[0]
+    for row in rows[1:]:
+        a, b = np.asarray(row["per_episode"]), np.asarray(base_row["per_episode"])
+        row["paired"] = {"vs": base_row["mode"], "wins": int(np.sum(a > b)), "losses": int(np.sum(a < b))}
+        print(f"{row['mode']:16} vs {base_row['mode']}: {row['paired']['wins']} episodes won, "
+              f"{row['paired']['losses']} lost", flush=True)
     result = {"base": args.base, "suite": meta["suite"], "inits": args.inits, "backend": jax.default_backend(),
               "device": str(jax.devices()[0].device_kind), "rows": rows}
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)
     return result
+
+
+def _with_decode(pcfg, rule: str):
+    """PolicyConfig with the greedy decoding rule ``argmax``, ``mean`` or ``smoothed:SIGMA``."""
+    import dataclasses
+
+    name, _, sigma = rule.partition(":")
+    if pcfg.kind != "discrete":
+        raise SystemExit(f"--decodes applies to discrete policies; this base is {pcfg.kind!r}")
+    if name == "smoothed":
+        return dataclasses.replace(pcfg, decode=name, decode_sigma=float(sigma or 2.0))
+    if sigma:
+        raise SystemExit(f"--decodes: only 'smoothed' takes a width, got {rule!r}")
+    return dataclasses.replace(pcfg, decode=name)
 
 
 if __name__ == "__main__":

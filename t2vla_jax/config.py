@@ -34,6 +34,8 @@ class PolicyConfig:
     size: str = "tiny"
     horizon: int = 8  # action chunk length H
     n_bins: int = 256  # discrete only
+    decode: str = "argmax"  # discrete only: greedy decoding rule for evaluation (argmax, smoothed, mean)
+    decode_sigma: float = 2.0  # discrete only: smoothing width in bins for decode=smoothed
     denoise_steps: int = 5  # flow only
     noise_level: float = 0.5  # flow only: a in sigma_t = a * sqrt(t / (1 - t))
 
@@ -254,6 +256,7 @@ def validate(cfg: Config) -> Config:
     from envs.tasks import SUITES, load_suite
     from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES
     from t2vla_jax.reward import KL_REDUCTIONS
+    from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
 
     _choice("stage", cfg.stage, STAGES)
@@ -279,6 +282,8 @@ def validate(cfg: Config) -> Config:
     _choice("policy.size", p.size, POLICY_SIZES)
     _int("policy.horizon", p.horizon, 1, 64)
     _int("policy.n_bins", p.n_bins, 2, 4096)
+    _choice("policy.decode", p.decode, DECODE_RULES)
+    _float("policy.decode_sigma", p.decode_sigma, 0, open_lo=True)
     _int("policy.denoise_steps", p.denoise_steps, 2, 64)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
 

@@ -133,8 +133,9 @@ def load_base(cfg, policy):
     meta = checkpoint.load_policy_meta(cfg.base_dir)
     want = cfg.to_dict()["policy"]
     diff = {k: (meta["policy"].get(k), v) for k, v in want.items() if meta["policy"].get(k) != v}
-    # Fields that do not change the parameters may differ (e.g. the flow noise level used for RL).
-    diff = {k: v for k, v in diff.items() if k not in ("noise_level",)}
+    # Fields that do not change the parameters may differ (the flow noise level used for RL, the
+    # discrete greedy decoding rule used for evaluation).
+    diff = {k: v for k, v in diff.items() if k not in ("noise_level", "decode", "decode_sigma")}
     if diff:
         raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
                          f"(field: (base, config)): {diff}")

@@ -51,6 +51,8 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["reward.kl_reduce=max"])
     with pytest.raises(ConfigError, match=r"sft.ema_decay must be a number in \[0, 0.9999\]"):
         load_config(None, ["sft.ema_decay=1.0"])
+    with pytest.raises(ConfigError, match=r"policy.decode must be one of \['argmax', 'smoothed', 'mean'\]"):
+        load_config(None, ["policy.decode=mode"])
 
 
 def test_override_parsing():

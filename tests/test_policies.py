@@ -90,6 +90,44 @@ def test_sft_overfits_one_demonstration(discrete):
 def test_bad_config():
     with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'small', 'base'\]"):
         DiscretePolicy(size="huge")
+    with pytest.raises(ValueError, match=r"policy.decode must be one of \['argmax', 'smoothed', 'mean'\]"):
+        DiscretePolicy(decode="mode")
+    with pytest.raises(ValueError, match="policy.decode_sigma must be > 0"):
+        DiscretePolicy(decode="smoothed", decode_sigma=0.0)
+
+
+def _ragged_logits(n_bins=32):
+    """One token whose distribution has an isolated spike at bin 3 (p = 0.2) and a broad hump of
+    0.8 spread evenly over bins 20-27 (0.1 each): the most likely bin is the spike, the most likely
+    region is the hump."""
+    p = np.full(n_bins, 1e-9)
+    p[3] = 0.2
+    p[20:28] = 0.1
+    return jnp.asarray(np.log(p / p.sum()), jnp.float32).reshape(1, 1, n_bins)
+
+
+def test_greedy_decoding_rules_on_a_hand_case():
+    def decode(rule, **kw):
+        pol = DiscretePolicy(horizon=1, action_dim=1, n_bins=32, decode=rule, **kw)
+        return float(pol.decode_logits(_ragged_logits())[0, 0, 0])
+
+    centre = lambda b: -1 + (2 * b + 1) / 32  # noqa: E731
+    assert decode("argmax") == pytest.approx(centre(3))
+    # Smoothing over ~2 bins finds the hump's middle (bins 23/24), not the spike.
+    assert decode("smoothed", decode_sigma=2.0) in (pytest.approx(centre(23)), pytest.approx(centre(24)))
+    # Too little smoothing (0.3 bins) leaves the argmax where it was.
+    assert decode("smoothed", decode_sigma=0.3) == pytest.approx(centre(3))
+    p = np.exp(np.asarray(_ragged_logits()).ravel())
+    assert decode("mean") == pytest.approx(float(np.sum(p * centre(np.arange(32)))), abs=1e-5)
+
+
+def test_greedy_rules_share_the_network(discrete):
+    pol, params = discrete
+    obs = _obs(2)
+    want = tokens_to_actions(jnp.argmax(pol.logits(params, obs), -1), 32).reshape(2, 2, 7)
+    np.testing.assert_array_equal(pol.greedy(params, obs), want)
+    smoothed = DiscretePolicy(horizon=2, action_dim=7, n_bins=32, size="tiny", vocab_size=64, decode="smoothed")
+    assert smoothed.greedy(params, obs).shape == (2, 2, 7)  # the same parameters load under every rule
 
 
 # ---------------------------------------------------------------------------------------------- flow

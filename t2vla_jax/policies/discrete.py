@@ -1,6 +1,11 @@
 """Discrete-token VLA (OpenVLA-OFT style): a chunk of H x A action tokens decoded in parallel, each a
 categorical over ``n_bins`` uniform bins of the normalised range [-1, 1].
 
+Evaluation decodes each token greedily by one of ``DECODE_RULES``: ``argmax`` (OpenVLA's rule, the most
+likely bin), ``smoothed`` (the most likely bin after smoothing the distribution over neighbouring bins
+with a Gaussian of ``decode_sigma`` bins: the mode of a kernel density estimate, which does not jump
+between the spikes of a ragged 256-way histogram) or ``mean`` (the expected bin centre).
+
 Log-probabilities, entropies and KLs are those of the *tempered* distribution softmax(logits / T) that
 the tokens were sampled from (T = 1.6 for rollouts, as in SimpleVLA-RL), so the trainer's confidence
 (Eq. 3) and importance ratios use the sampling distribution itself.
@@ -16,6 +21,9 @@ import flax.linen as nn
 
 from t2vla_jax.policies.backbone import Backbone, BackboneConfig
 from t2vla_jax.policies.base import SampleAux, dummy_obs
+
+
+DECODE_RULES = ("argmax", "smoothed", "mean")
 
 
 def tokens_to_actions(tokens: jax.Array, n_bins: int) -> jax.Array:
@@ -45,10 +53,16 @@ class DiscretePolicy:
     n_bins: int = 256
     size: str = "tiny"
     vocab_size: int = 64
+    decode: str = "argmax"  # greedy decoding rule, one of DECODE_RULES
+    decode_sigma: float = 2.0  # smoothing width in bins, for decode="smoothed"
 
     def __post_init__(self):
         if self.n_bins < 2 or self.horizon < 1 or self.action_dim < 1:
             raise ValueError(f"policy needs n_bins >= 2, horizon >= 1, action_dim >= 1; got {self}")
+        if self.decode not in DECODE_RULES:
+            raise ValueError(f"policy.decode must be one of {list(DECODE_RULES)}, got {self.decode!r}")
+        if not self.decode_sigma > 0:
+            raise ValueError(f"policy.decode_sigma must be > 0, got {self.decode_sigma}")
         object.__setattr__(self, "_net", _Net(BackboneConfig(self.size, self.vocab_size, self.n_tokens), self.n_bins))
 
     @property
@@ -91,7 +105,22 @@ class DiscretePolicy:
         return jnp.sum(jnp.exp(lp) * (lp - lq), axis=-1)
 
     def greedy(self, params, obs):
-        return self._chunk(jnp.argmax(self.logits(params, obs), axis=-1).astype(jnp.int32))
+        return self.decode_logits(self.logits(params, obs))
+
+    def decode_logits(self, logits):
+        """(B, H * A, n_bins) logits -> (B, H, A) chunk by the greedy rule ``self.decode``."""
+        if self.decode == "mean":
+            centres = tokens_to_actions(jnp.arange(self.n_bins), self.n_bins)
+            mean = jnp.sum(jax.nn.softmax(logits, axis=-1) * centres, axis=-1)
+            return mean.reshape(logits.shape[0], self.horizon, self.action_dim)
+        if self.decode == "smoothed":
+            # A (bins x bins) Gaussian matrix: 256^2 multiply-adds per token, cheaper than a conv here.
+            logits = jnp.log(jax.nn.softmax(logits, axis=-1) @ self._smoothing_kernel() + 1e-30)
+        return self._chunk(jnp.argmax(logits, axis=-1).astype(jnp.int32))
+
+    def _smoothing_kernel(self):
+        idx = jnp.arange(self.n_bins, dtype=jnp.float32)
+        return jnp.exp(-0.5 * ((idx[:, None] - idx[None, :]) / self.decode_sigma) ** 2)
 
     def sft_loss(self, params, batch):
         """Cross-entropy over bins of the demonstrated chunk ``batch['actions']`` (B, H, A) in [-1, 1]."""
