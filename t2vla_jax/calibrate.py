@@ -49,7 +49,7 @@ def stop_training(success: float, band: tuple[float, float], n_evals: int) -> bo
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag=""):
+                    deadline, log, ema_decay=0.0, tag="", decode="argmax"):
     import jax
     import numpy as np
 
@@ -70,7 +70,8 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         spec = REGIMES[name]
         per_task = min(spec["per_task"] or fewshot, full_demos)
         data = demos.subset(full, per_task)
-        pcfg = PolicyConfig(kind=spec["kind"], size=size)
+        # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE).
+        pcfg = PolicyConfig(kind=spec["kind"], size=size, **({"decode": decode} if spec["kind"] == "discrete" else {}))
         policy = make_policy(pcfg)
         stats = demos.action_stats(data)
         evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=inits)
@@ -131,6 +132,8 @@ def write_index(out: str) -> dict:
             "per_task": meta["demos"]["per_task"],
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
             "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],
+            # bases made before the decoding option existed were evaluated by argmax
+            "decode": (meta["policy"].get("decode", "argmax") if meta["policy"]["kind"] == "discrete" else None),
             "curve": calib["curve"]}
     with open(os.path.join(out, "bases.json"), "w") as f:
         json.dump(index, f, indent=1)
@@ -138,6 +141,8 @@ def write_index(out: str) -> dict:
 
 
 def main(argv=None):
+    from t2vla_jax.policies.discrete import DECODE_RULES
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suites", nargs="+", default=["spatial", "object", "goal", "long"])
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
@@ -157,6 +162,8 @@ def main(argv=None):
     p.add_argument("--inits", type=int, default=50)
     p.add_argument("--ema-decay", type=float, default=0.0,
                    help="keep and evaluate a moving average of the SFT weights (0 = off, e.g. 0.999)")
+    p.add_argument("--decode", default="argmax", choices=list(DECODE_RULES),
+                   help="greedy decoding rule of the discrete regimes (mean lifted spatial's full base 68%% -> 85%%)")
     p.add_argument("--tag", default="", help="suffix of the base folders (OUT/<suite>_<regime><tag>)")
     p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
     args = p.parse_args(argv)
@@ -180,7 +187,8 @@ def main(argv=None):
                                        tasks=args.tasks, speed_range=(args.speed_min, args.speed_max), size=args.size,
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
-                                       ema_decay=args.ema_decay, tag=args.tag, deadline=deadline, log=log)
+                                       ema_decay=args.ema_decay, tag=args.tag, decode=args.decode,
+                                       deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'success':>8}  95% CI")
     for suite, res in table.items():

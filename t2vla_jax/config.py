@@ -34,7 +34,9 @@ class PolicyConfig:
     size: str = "tiny"
     horizon: int = 8  # action chunk length H
     n_bins: int = 256  # discrete only
-    decode: str = "argmax"  # discrete only: greedy decoding rule for evaluation (argmax, smoothed, mean)
+    # discrete only: greedy decoding rule for evaluation (argmax, smoothed, mean); null = the rule the
+    # loaded base was calibrated with (argmax when it records none, or when there is no base yet)
+    decode: str | None = None
     decode_sigma: float = 2.0  # discrete only: smoothing width in bins for decode=smoothed
     denoise_steps: int = 5  # flow only
     noise_level: float = 0.5  # flow only: a in sigma_t = a * sqrt(t / (1 - t))
@@ -282,7 +284,8 @@ def validate(cfg: Config) -> Config:
     _choice("policy.size", p.size, POLICY_SIZES)
     _int("policy.horizon", p.horizon, 1, 64)
     _int("policy.n_bins", p.n_bins, 2, 4096)
-    _choice("policy.decode", p.decode, DECODE_RULES)
+    if p.decode is not None:
+        _choice("policy.decode", p.decode, DECODE_RULES)
     _float("policy.decode_sigma", p.decode_sigma, 0, open_lo=True)
     _int("policy.denoise_steps", p.denoise_steps, 2, 64)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)

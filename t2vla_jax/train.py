@@ -326,10 +326,25 @@ def _before_after(cfg, evals, r) -> str:
 
 
 # -------------------------------------------------------------------------------------------------
+def resolve_decode(cfg) -> str:
+    """``policy.decode: null`` becomes the greedy rule the base was calibrated with, so that a shipped base
+    evaluates as its table says; without a base to read (the sft and pipeline stages make it), argmax.
+    The resolved rule is what the run folder's config.yaml records."""
+    if cfg.policy.decode is None:
+        rule = "argmax"
+        meta = os.path.join(cfg.base_dir, "policy.json")
+        if cfg.stage in ("eval", "ttrl") and os.path.exists(meta):
+            with open(meta) as f:
+                rule = json.load(f).get("policy", {}).get("decode") or "argmax"
+        cfg.policy.decode = rule
+    return cfg.policy.decode
+
+
 def run(cfg):
     from t2vla_jax.config import dump
 
     os.makedirs(cfg.run_dir, exist_ok=True)
+    resolve_decode(cfg)
     dump(cfg, os.path.join(cfg.run_dir, "config.yaml"))
     t0 = time.time()
     if cfg.stage == "demos":

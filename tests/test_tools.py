@@ -32,13 +32,14 @@ def test_stop_training(success, n_evals, stop):
     assert stop_training(success, (0.8, 0.92), n_evals) is stop
 
 
-def _fake_base(folder, suite, regime, rate, steps, speed_range=None):
+def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None):
     os.makedirs(folder)
     demos = {"per_task": 50, "seed": 0, "episodes": 500}
     if speed_range is not None:
         demos["speed_range"] = speed_range
+    policy = policy or {"kind": regime.split("_")[0]}
     with open(os.path.join(folder, "policy.json"), "w") as f:
-        json.dump({"suite": suite, "regime": regime, "demos": demos}, f)
+        json.dump({"suite": suite, "regime": regime, "demos": demos, "policy": policy}, f)
     with open(os.path.join(folder, "eval.json"), "w") as f:
         json.dump({"overall": {"rate": rate, "ci95": [rate - 0.04, rate + 0.04]}}, f)
     with open(os.path.join(folder, "calibration.json"), "w") as f:
@@ -46,14 +47,20 @@ def _fake_base(folder, suite, regime, rate, steps, speed_range=None):
 
 
 def test_write_index_reads_every_base_folder(tmp_path):
-    _fake_base(tmp_path / "spatial_discrete_full", "spatial", "discrete_full", 0.666, 5000, [0.9, 1.0])
+    _fake_base(tmp_path / "spatial_discrete_full", "spatial", "discrete_full", 0.852, 5000, [0.9, 1.0],
+               {"kind": "discrete", "decode": "mean"})
     _fake_base(tmp_path / "object_discrete_full", "object", "discrete_full", 0.4, 1000)  # before the pace option
+    _fake_base(tmp_path / "goal_flow_fewshot", "goal", "flow_fewshot", 0.5, 1000)
     os.makedirs(tmp_path / "not_a_base")
     index = write_index(str(tmp_path))
     with open(tmp_path / "bases.json") as f:
         assert json.load(f) == index
-    assert set(index) == {"spatial", "object"}
-    assert index["spatial"]["discrete_full"]["success"] == 0.666
+    assert set(index) == {"spatial", "object", "goal"}
+    assert index["spatial"]["discrete_full"]["success"] == 0.852
+    # the greedy rule each base was evaluated with: argmax before the option existed, none for flow
+    assert index["spatial"]["discrete_full"]["decode"] == "mean"
+    assert index["object"]["discrete_full"]["decode"] == "argmax"
+    assert index["goal"]["flow_fewshot"]["decode"] is None
     assert index["spatial"]["discrete_full"]["speed_range"] == [0.9, 1.0]
     assert index["object"]["discrete_full"]["speed_range"] == [0.55, 1.0]
     assert index["object"]["discrete_full"]["steps"] == 1000
@@ -135,3 +142,67 @@ def test_shipped_base_loads_and_acts(name):
     chunk = np.asarray(greedy(params, obs))
     assert chunk.shape == (2, meta["policy"]["horizon"], 7)
     assert np.isfinite(chunk).all() and np.abs(chunk).max() <= 1.0 + 1e-5
+
+
+def _measured(path, base, inits, rows):
+    with open(path, "w") as f:
+        json.dump({"base": str(base), "suite": "spatial", "inits": inits, "device": "cpu",
+                   "rows": [{"mode": m, "rate": sum(e) / len(e), "ci95": [0, 1], "per_episode": e}
+                            for m, e in rows.items()]}, f)
+
+
+def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
+    base = tmp_path / "bases" / "spatial_discrete_full"
+    _fake_base(base, "spatial", "discrete_full", 0.5, 5000, [0.9, 1.0], {"kind": "discrete", "size": "small"})
+    with open(base / "policy.json") as f:
+        meta = json.load(f)
+    meta.update(tasks=["a", "b"], sft={"steps": 5000})
+    with open(base / "policy.json", "w") as f:
+        json.dump(meta, f)
+    argmax, mean = [1] * 25 + [0] * 25 + [0] * 50, [1] * 50 + [1] * 40 + [0] * 10
+    script = [sys.executable, os.path.join(ROOT, "scripts", "set_base_decode.py"), "--base", str(base)]
+
+    _measured(tmp_path / "few.json", base, 10, {"greedy argmax": argmax[:20], "greedy mean": mean[:20]})
+    res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "few.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and "all 50" in res.stderr  # a base's table is over every evaluation state
+
+    _measured(tmp_path / "m.json", base, 50, {"greedy argmax": argmax, "greedy mean": mean})
+    res = subprocess.run(script + ["--rule", "smoothed:2", "--measured", str(tmp_path / "m.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and "no row 'greedy smoothed:2'" in res.stderr
+    with open(base / "policy.json") as f:
+        assert "decode" not in json.load(f)["policy"]  # a refused call writes nothing
+
+    res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "m.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    with open(base / "policy.json") as f:
+        assert json.load(f)["policy"] == {"kind": "discrete", "size": "small", "decode": "mean"}
+    with open(base / "eval.json") as f:
+        ev = json.load(f)
+    assert ev["overall"]["rate"] == 0.9 and ev["tasks"]["a"]["rate"] == 1.0 and ev["tasks"]["b"]["rate"] == 0.8
+    with open(tmp_path / "bases" / "bases.json") as f:
+        entry = json.load(f)["spatial"]["discrete_full"]
+    assert entry["decode"] == "mean" and entry["success"] == 0.9
+    with open(base / "calibration.json") as f:
+        calib = json.load(f)
+    assert calib["curve"] == [{"steps": 5000, "success": 0.5}]  # the measured curve is kept as it was
+    assert calib["decode_reevaluation"]["rows"]["greedy argmax"]["rate"] == 0.25
+
+
+def test_null_decode_takes_the_bases_rule(tmp_path):
+    from t2vla_jax.config import load_config
+    from t2vla_jax.train import resolve_decode
+
+    base = tmp_path / "b"
+    os.makedirs(base)
+    with open(base / "policy.json", "w") as f:
+        json.dump({"policy": {"kind": "discrete", "decode": "mean"}}, f)
+    assert resolve_decode(load_config(None, ["stage=eval", f"ttrl.base={base}"])) == "mean"
+    assert resolve_decode(load_config(None, ["stage=ttrl", f"ttrl.base={base}", "policy.decode=argmax"])) == "argmax"
+    # a base that records no rule was evaluated by argmax; the pipeline makes its own base
+    with open(base / "policy.json", "w") as f:
+        json.dump({"policy": {"kind": "discrete"}}, f)
+    assert resolve_decode(load_config(None, ["stage=eval", f"ttrl.base={base}"])) == "argmax"
+    assert resolve_decode(load_config(None, ["stage=pipeline"])) == "argmax"

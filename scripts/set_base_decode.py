@@ -1,0 +1,76 @@
+"""Make a measured greedy decoding rule a base's own: record it in the base's policy.json and replace its
+evaluation table by that rule's, taken from a ``scripts/sampling_gap.py --decodes`` result on all of the
+suite's evaluation states. Runs and evaluations that load the base with ``policy.decode: null`` (the
+default) then decode with it.
+
+    python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 50 --temperatures \\
+        --decodes argmax mean --out docs/measurements/decode_rules/spatial_discrete_full_cpu.json
+    python scripts/set_base_decode.py --base bases/spatial_discrete_full --rule mean \\
+        --measured docs/measurements/decode_rules/spatial_discrete_full_cpu.json
+
+The calibration curve (calibration.json) stays as measured, under the rule it was measured with; the
+re-evaluation is added to it under ``decode_reevaluation``, and bases.json is rebuilt.
+"""
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main(argv=None):
+    from t2vla_jax import evaluate
+    from t2vla_jax.calibrate import write_index
+    from t2vla_jax.policies.discrete import DECODE_RULES
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--base", required=True)
+    p.add_argument("--rule", required=True, help="argmax, mean or smoothed:SIGMA, as passed to --decodes")
+    p.add_argument("--measured", required=True, help="the JSON written by scripts/sampling_gap.py --out")
+    args = p.parse_args(argv)
+
+    name, _, sigma = args.rule.partition(":")
+    if name not in DECODE_RULES:
+        raise SystemExit(f"--rule must be one of {list(DECODE_RULES)} (smoothed:SIGMA for a width), got {args.rule!r}")
+    with open(os.path.join(args.base, "policy.json")) as f:
+        meta = json.load(f)
+    with open(args.measured) as f:
+        measured = json.load(f)
+    if meta["policy"]["kind"] != "discrete":
+        raise SystemExit(f"{args.base} is a {meta['policy']['kind']} policy; decoding rules are the discrete policy's")
+    if os.path.normpath(measured["base"]) != os.path.normpath(args.base):
+        raise SystemExit(f"{args.measured} measured {measured['base']!r}, not {args.base!r}")
+    if measured["inits"] != 50:
+        raise SystemExit(f"{args.measured} used {measured['inits']} initial states per task; a base's table uses all 50")
+    rows = {r["mode"]: r for r in measured["rows"]}
+    row = rows.get(f"greedy {args.rule}")
+    if row is None:
+        raise SystemExit(f"{args.measured} has no row 'greedy {args.rule}'; it has {sorted(rows)}")
+
+    summary = evaluate.summarize(row["per_episode"], meta["tasks"], measured["inits"], meta["suite"])
+    meta["policy"]["decode"] = name
+    if sigma:
+        meta["policy"]["decode_sigma"] = float(sigma)
+    with open(os.path.join(args.base, "policy.json"), "w") as f:
+        json.dump(meta, f, indent=1)
+    with open(os.path.join(args.base, "eval.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    title = (f"{meta['suite']} {meta['regime']} ({meta['sft']['steps']} SFT steps), greedy decoding '{args.rule}' "
+             f"(re-evaluated on {measured['device']}: {args.measured})")
+    with open(os.path.join(args.base, "eval.md"), "w") as f:
+        f.write(evaluate.markdown_table(summary, title) + "\n")
+    calib_path = os.path.join(args.base, "calibration.json")
+    with open(calib_path) as f:
+        calib = json.load(f)
+    calib["decode_reevaluation"] = {"rule": args.rule, "measured": args.measured, "device": measured["device"],
+                                    "rows": {m: {"rate": r["rate"], "ci95": r["ci95"]} for m, r in rows.items()}}
+    with open(calib_path, "w") as f:
+        json.dump(calib, f, indent=1)
+    write_index(os.path.dirname(os.path.normpath(args.base)) or ".")
+    o = summary["overall"]
+    print(f"{args.base}: decode {args.rule}, {100 * o['rate']:.1f}% [{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}]")
+
+
+if __name__ == "__main__":
+    main()
