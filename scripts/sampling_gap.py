@@ -36,6 +36,8 @@ def main(argv=None):
     p.add_argument("--decodes", nargs="+", default=None,
                    help="discrete greedy decoding rules to evaluate: argmax, mean, smoothed:SIGMA_BINS "
                         "(default: the base's own rule)")
+    p.add_argument("--checkpoint", default=None, metavar="RUN_DIR:EPOCH",
+                   help="evaluate the policy of a test-time RL run's checkpoint (started from --base) instead")
     p.add_argument("--seeds", type=int, default=1, help="sampling seeds per temperature")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -54,6 +56,8 @@ def main(argv=None):
     spec = observation_spec(meta["image_size"])
     params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), spec))
     stats = ActionStats.from_json(meta["action_stats"])
+    if args.checkpoint:
+        params = _checkpoint_params(args.checkpoint, env, policy, stats, params)
     kw = dict(n_inits=args.inits, max_steps=args.max_steps)
     rows = []
 
@@ -81,12 +85,32 @@ def main(argv=None):
         row["paired"] = {"vs": base_row["mode"], "wins": int(np.sum(a > b)), "losses": int(np.sum(a < b))}
         print(f"{row['mode']:16} vs {base_row['mode']}: {row['paired']['wins']} episodes won, "
               f"{row['paired']['losses']} lost", flush=True)
-    result = {"base": args.base, "suite": meta["suite"], "inits": args.inits, "backend": jax.default_backend(),
+    result = {"base": args.base, "checkpoint": args.checkpoint, "suite": meta["suite"], "inits": args.inits, "backend": jax.default_backend(),
               "device": str(jax.devices()[0].device_kind), "rows": rows}
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)
     return result
+
+
+def _checkpoint_params(spec: str, env, policy, stats, base_params):
+    """The policy parameters of a run's TrainState checkpoint ``RUN_DIR:EPOCH`` (restored into a state
+    built from the run's own config.yaml and the base it started from)."""
+    import os
+
+    from t2vla_jax import ttrl
+    from t2vla_jax.checkpoint import TrainCheckpoints
+    from t2vla_jax.config import load_config
+
+    run_dir, _, epoch = spec.rpartition(":")
+    if not run_dir or not epoch.isdigit():
+        raise SystemExit(f"--checkpoint must be RUN_DIR:EPOCH, got {spec!r}")
+    ckpts = TrainCheckpoints(os.path.join(run_dir, "checkpoints"))
+    cfg = load_config(os.path.join(run_dir, "config.yaml"))
+    like = ttrl.Trainer(cfg, env, policy, stats).init_state(base_params, cfg.seed)
+    state, _ = ckpts.restore(like, int(epoch))
+    ckpts.close()
+    return state.params
 
 
 def _with_decode(pcfg, rule: str):

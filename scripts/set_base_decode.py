@@ -41,6 +41,8 @@ def main(argv=None):
         raise SystemExit(f"{args.base} is a {meta['policy']['kind']} policy; decoding rules are the discrete policy's")
     if os.path.normpath(measured["base"]) != os.path.normpath(args.base):
         raise SystemExit(f"{args.measured} measured {measured['base']!r}, not {args.base!r}")
+    if measured.get("checkpoint"):
+        raise SystemExit(f"{args.measured} measured a run's checkpoint ({measured['checkpoint']}), not the base")
     if measured["inits"] != 50:
         raise SystemExit(f"{args.measured} used {measured['inits']} initial states per task; a base's table uses all 50")
     rows = {r["mode"]: r for r in measured["rows"]}

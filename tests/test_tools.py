@@ -168,6 +168,13 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
     assert res.returncode != 0 and "all 50" in res.stderr  # a base's table is over every evaluation state
 
     _measured(tmp_path / "m.json", base, 50, {"greedy argmax": argmax, "greedy mean": mean})
+    with open(tmp_path / "m.json") as f:
+        run = dict(json.load(f), checkpoint="runs/x:20")
+    with open(tmp_path / "run.json", "w") as f:
+        json.dump(run, f)
+    res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "run.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and "checkpoint" in res.stderr  # a run's policy is not the base's
     res = subprocess.run(script + ["--rule", "smoothed:2", "--measured", str(tmp_path / "m.json")],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode != 0 and "no row 'greedy smoothed:2'" in res.stderr
