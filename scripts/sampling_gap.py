@@ -46,12 +46,8 @@ def main(argv=None):
     meta = checkpoint.load_policy_meta(args.base)
     pcfg = PolicyConfig(**meta["policy"])
     policy = make_policy(pcfg)
-    if args.decodes:
-        decodes = [(rule, _with_decode(pcfg, rule)) for rule in args.decodes]
-        for _, cfg in decodes:
-            make_policy(cfg)  # a bad rule fails here, before any compilation
-    else:
-        decodes = [(None, pcfg)]
+    # one policy per greedy rule, built (and a bad rule refused) before any compilation
+    decodes = [(rule, make_policy(_with_decode(pcfg, rule))) for rule in args.decodes or []] or [(None, policy)]
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
     spec = observation_spec(meta["image_size"])
     params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), spec))
@@ -69,9 +65,9 @@ def main(argv=None):
         print(f"{mode:16} {100 * k / n:5.1f}%  [{100 * lo:.1f}, {100 * hi:.1f}]  ({n} episodes, {seconds:.0f} s)",
               flush=True)
 
-    for rule, cfg in decodes:
+    for rule, rule_policy in decodes:
         t0 = time.time()
-        success = np.asarray(evaluate.make_evaluator(env, make_policy(cfg), stats, **kw)(params)[0])
+        success = np.asarray(evaluate.make_evaluator(env, rule_policy, stats, **kw)(params)[0])
         record("greedy" if rule is None else f"greedy {rule}", success, time.time() - t0)
     sampler = evaluate.make_evaluator(env, policy, stats, sample=True, **kw)
     for temperature in args.temperatures:
@@ -117,14 +113,15 @@ def _with_decode(pcfg, rule: str):
     """PolicyConfig with the greedy decoding rule ``argmax``, ``mean`` or ``smoothed:SIGMA``."""
     import dataclasses
 
-    name, _, sigma = rule.partition(":")
+    from t2vla_jax.policies.discrete import parse_decode_rule
+
     if pcfg.kind != "discrete":
         raise SystemExit(f"--decodes applies to discrete policies; this base is {pcfg.kind!r}")
-    if name == "smoothed":
-        return dataclasses.replace(pcfg, decode=name, decode_sigma=float(sigma or 2.0))
-    if sigma:
-        raise SystemExit(f"--decodes: only 'smoothed' takes a width, got {rule!r}")
-    return dataclasses.replace(pcfg, decode=name)
+    try:
+        name, sigma = parse_decode_rule(rule)
+    except ValueError as e:
+        raise SystemExit(f"--decodes: {e}")
+    return dataclasses.replace(pcfg, decode=name, **({"decode_sigma": sigma} if sigma else {}))
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 def main(argv=None):
     from t2vla_jax import evaluate
     from t2vla_jax.calibrate import write_index
-    from t2vla_jax.policies.discrete import DECODE_RULES
+    from t2vla_jax.policies.discrete import parse_decode_rule
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True)
@@ -30,9 +30,10 @@ def main(argv=None):
     p.add_argument("--measured", required=True, help="the JSON written by scripts/sampling_gap.py --out")
     args = p.parse_args(argv)
 
-    name, _, sigma = args.rule.partition(":")
-    if name not in DECODE_RULES:
-        raise SystemExit(f"--rule must be one of {list(DECODE_RULES)} (smoothed:SIGMA for a width), got {args.rule!r}")
+    try:
+        name, sigma = parse_decode_rule(args.rule)
+    except ValueError as e:
+        raise SystemExit(f"--rule: {e}")
     with open(os.path.join(args.base, "policy.json")) as f:
         meta = json.load(f)
     with open(args.measured) as f:
@@ -53,7 +54,7 @@ def main(argv=None):
     summary = evaluate.summarize(row["per_episode"], meta["tasks"], measured["inits"], meta["suite"])
     meta["policy"]["decode"] = name
     if sigma:
-        meta["policy"]["decode_sigma"] = float(sigma)
+        meta["policy"]["decode_sigma"] = sigma
     with open(os.path.join(args.base, "policy.json"), "w") as f:
         json.dump(meta, f, indent=1)
     with open(os.path.join(args.base, "eval.json"), "w") as f:

@@ -330,12 +330,12 @@ def resolve_decode(cfg) -> str:
     """``policy.decode: null`` becomes the greedy rule the base was calibrated with, so that a shipped base
     evaluates as its table says; without a base to read (the sft and pipeline stages make it), argmax.
     The resolved rule is what the run folder's config.yaml records."""
+    from t2vla_jax import checkpoint
+
     if cfg.policy.decode is None:
         rule = "argmax"
-        meta = os.path.join(cfg.base_dir, "policy.json")
-        if cfg.stage in ("eval", "ttrl") and os.path.exists(meta):
-            with open(meta) as f:
-                rule = json.load(f).get("policy", {}).get("decode") or "argmax"
+        if cfg.stage in ("eval", "ttrl") and os.path.exists(os.path.join(cfg.base_dir, "policy.json")):
+            rule = checkpoint.load_policy_meta(cfg.base_dir).get("policy", {}).get("decode") or "argmax"
         cfg.policy.decode = rule
     return cfg.policy.decode
 

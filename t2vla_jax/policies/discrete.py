@@ -26,6 +26,16 @@ from t2vla_jax.policies.base import SampleAux, dummy_obs
 DECODE_RULES = ("argmax", "smoothed", "mean")
 
 
+def parse_decode_rule(rule: str) -> tuple[str, float | None]:
+    """``argmax``, ``mean`` or ``smoothed[:SIGMA]`` (as scripts take it) -> (rule, sigma or None)."""
+    name, _, sigma = rule.partition(":")
+    if name not in DECODE_RULES:
+        raise ValueError(f"decoding rule must be one of {list(DECODE_RULES)} (smoothed:SIGMA for a width), got {rule!r}")
+    if sigma and name != "smoothed":
+        raise ValueError(f"only 'smoothed' takes a width, got {rule!r}")
+    return name, (float(sigma) if sigma else None)
+
+
 def tokens_to_actions(tokens: jax.Array, n_bins: int) -> jax.Array:
     """Bin index -> bin centre in [-1, 1]."""
     return -1.0 + (2.0 * tokens.astype(jnp.float32) + 1.0) / n_bins
