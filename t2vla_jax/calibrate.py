@@ -40,16 +40,26 @@ def _pick(curve, band):
     return min(curve, key=lambda c: (min(abs(c["success"] - lo), abs(c["success"] - hi)), abs(c["success"] - centre)))
 
 
-def stop_training(success: float, band: tuple[float, float], n_evals: int) -> bool:
-    """Whether a regime's SFT can stop after an evaluation: ``_pick`` keeps the first checkpoint inside
-    the band, so training past it cannot change the pick; above the band (after the first evaluation),
-    more training only moves away from it."""
+def stop_training(successes, band: tuple[float, float], n_evals: int) -> bool:
+    """Whether a regime's SFT can stop after an evaluation, given its success under each decoding rule
+    evaluated (one value, or one per rule): ``_pick`` keeps the first checkpoint inside the band, so
+    training past one rule's entry into it cannot change the pick; when every rule is above the band
+    (after the first evaluation), more training only moves away from it."""
+    successes = [successes] if isinstance(successes, (int, float)) else list(successes)
     lo, hi = band
-    return lo <= success <= hi or (success > hi and n_evals >= 2)
+    inside = any(lo <= s <= hi for s in successes)
+    return inside or (all(s > hi for s in successes) and n_evals >= 2)
+
+
+def paired_counts(per_episode: dict, chosen: str) -> dict:
+    """Episodes each other rule wins and loses against the chosen rule, on the same checkpoint and states."""
+    ref = per_episode[chosen]
+    return {rule: {"won": int((ep & ~ref).sum()), "lost": int((~ep & ref).sum())}
+            for rule, ep in per_episode.items() if rule != chosen}
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag="", decode="argmax"):
+                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",)):
     import jax
     import numpy as np
 
@@ -70,20 +80,30 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         spec = REGIMES[name]
         per_task = min(spec["per_task"] or fewshot, full_demos)
         data = demos.subset(full, per_task)
-        # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE).
-        pcfg = PolicyConfig(kind=spec["kind"], size=size, **({"decode": decode} if spec["kind"] == "discrete" else {}))
-        policy = make_policy(pcfg)
+        # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE). Every rule
+        # asked for is evaluated on the same checkpoints (SFT does not depend on it), one evaluator each.
+        rules = list(decodes) if spec["kind"] == "discrete" else [None]
+        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, **({"decode": r} if r else {})) for r in rules}
+        policy = make_policy(pcfgs[rules[0]])
         stats = demos.action_stats(data)
-        evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=inits)
+        evaluators = {r: evaluate.make_evaluator(env, make_policy(c), stats, n_inits=inits) for r, c in pcfgs.items()}
         curve = []
         t1 = time.time()
 
-        def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluator=evaluator):
-            success = np.asarray(evaluator(params)[0])
-            curve.append({"steps": step, "success": float(success.mean()),
-                          "params": jax.tree_util.tree_map(np.asarray, params), "per_episode": success})
-            log(f"{suite}/{name}: {step} steps, success {success.mean():.3f} ({time.time() - t1:.0f} s)")
-            return stop_training(float(success.mean()), spec["band"], len(curve)) or time.time() > deadline
+        def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluators=evaluators):
+            host = jax.tree_util.tree_map(np.asarray, params)
+            rates, per_episode = [], {}
+            for rule, evaluator in evaluators.items():
+                success = np.asarray(evaluator(params)[0])
+                per_episode[rule] = success
+                entry = {"steps": step, "success": float(success.mean())}
+                if rule is not None:
+                    entry["decode"] = rule
+                curve.append({**entry, "params": host, "per_episode": success, "all_rules": per_episode})
+                rates.append(float(success.mean()))
+            by_rule = ", ".join(f"{r} {v:.3f}" if r else f"{v:.3f}" for r, v in zip(evaluators, rates))
+            log(f"{suite}/{name}: {step} steps, success {by_rule} ({time.time() - t1:.0f} s)")
+            return stop_training(rates, spec["band"], len(curve) // len(evaluators)) or time.time() > deadline
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
                   log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay)
@@ -91,7 +111,8 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             continue
         best = _pick(curve, spec["band"])
         summary = evaluate.summarize(best["per_episode"], list(env.suite.task_names), inits, suite)
-        meta = {"policy": vars(pcfg), "action_stats": stats.to_json(), "suite": suite,
+        rule = best.get("decode")
+        meta = {"policy": vars(pcfgs[rule]), "action_stats": stats.to_json(), "suite": suite,
                 "tasks": list(env.suite.task_names), "image_size": env.image_size,
                 "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
                           "speed_range": list(speed_range)},
@@ -104,11 +125,15 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             json.dump(summary, f, indent=1)
         with open(os.path.join(path, "eval.md"), "w") as f:
             f.write(evaluate.markdown_table(summary, f"{suite} {name} ({best['steps']} SFT steps)") + "\n")
-        calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode")} for c in curve]
+        calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode", "all_rules")} for c in curve]
+        record = {"chosen_steps": best["steps"], "curve": calib, "band": spec["band"]}
+        if len(rules) > 1:
+            record["chosen_decode"] = rule
+            record["paired_vs_chosen"] = paired_counts(best["all_rules"], rule)
         with open(os.path.join(path, "calibration.json"), "w") as f:
-            json.dump({"chosen_steps": best["steps"], "curve": calib, "band": spec["band"]}, f, indent=1)
+            json.dump(record, f, indent=1)
         results[name] = {"steps": best["steps"], "success": best["success"], "ci95": summary["overall"]["ci95"],
-                         "per_task": per_task, "curve": calib}
+                         "per_task": per_task, "curve": calib, "decode": rule}
         jax.clear_caches()
     return results
 
@@ -162,8 +187,10 @@ def main(argv=None):
     p.add_argument("--inits", type=int, default=50)
     p.add_argument("--ema-decay", type=float, default=0.0,
                    help="keep and evaluate a moving average of the SFT weights (0 = off, e.g. 0.999)")
-    p.add_argument("--decode", default="argmax", choices=list(DECODE_RULES),
-                   help="greedy decoding rule of the discrete regimes (mean lifted spatial's full base 68%% -> 85%%)")
+    p.add_argument("--decode", nargs="+", default=["argmax"], choices=list(DECODE_RULES),
+                   help="greedy decoding rule(s) of the discrete regimes; with several, each checkpoint is evaluated "
+                        "under each and the first (steps, rule) inside the band is kept (mean lifted spatial's "
+                        "full base 68%% -> 85%%)")
     p.add_argument("--tag", default="", help="suffix of the base folders (OUT/<suite>_<regime><tag>)")
     p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
     args = p.parse_args(argv)
@@ -187,14 +214,14 @@ def main(argv=None):
                                        tasks=args.tasks, speed_range=(args.speed_min, args.speed_max), size=args.size,
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
-                                       ema_decay=args.ema_decay, tag=args.tag, decode=args.decode,
+                                       ema_decay=args.ema_decay, tag=args.tag, decodes=tuple(dict.fromkeys(args.decode)),
                                        deadline=deadline, log=log)
         write_index(args.out)
-    print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'success':>8}  95% CI")
+    print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")
     for suite, res in table.items():
         for name, r in res.items():
-            print(f"{suite:8} {name:15} {r['per_task']:10d} {r['steps']:9d} {100 * r['success']:7.1f}%  "
-                  f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]")
+            print(f"{suite:8} {name:15} {r['per_task']:10d} {r['steps']:9d} {r['decode'] or '-':>7} "
+                  f"{100 * r['success']:7.1f}%  [{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]")
 
 
 if __name__ == "__main__":

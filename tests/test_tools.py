@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from t2vla_jax.calibrate import _pick, stop_training, write_index
+from t2vla_jax.calibrate import _pick, paired_counts, stop_training, write_index
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -30,6 +30,31 @@ def test_pick_keeps_first_checkpoint_inside_band_else_closest():
 ])
 def test_stop_training(success, n_evals, stop):
     assert stop_training(success, (0.8, 0.92), n_evals) is stop
+    assert stop_training([success], (0.8, 0.92), n_evals) is stop
+
+
+@pytest.mark.parametrize("rates,n_evals,stop", [
+    ((0.5, 0.85), 1, True),    # one rule inside: the pick is fixed at this checkpoint
+    ((0.95, 0.5), 2, False),   # one above, one below: the lower rule may still enter the band
+    ((0.95, 0.97), 2, True),   # every rule above
+    ((0.5, 0.6), 3, False),
+])
+def test_stop_training_over_several_decoding_rules(rates, n_evals, stop):
+    assert stop_training(rates, (0.8, 0.92), n_evals) is stop
+
+
+def test_pick_over_rules_keeps_the_earliest_checkpoint_any_rule_puts_in_band():
+    curve = [{"steps": 500, "decode": "argmax", "success": 0.5}, {"steps": 500, "decode": "mean", "success": 0.7},
+             {"steps": 1000, "decode": "argmax", "success": 0.6}, {"steps": 1000, "decode": "mean", "success": 0.84},
+             {"steps": 1500, "decode": "argmax", "success": 0.81}, {"steps": 1500, "decode": "mean", "success": 0.9}]
+    assert _pick(curve, (0.8, 0.92)) == curve[3]
+
+
+def test_paired_counts_against_the_chosen_rule():
+    import numpy as np
+    mean = np.array([1, 1, 0, 0, 1], bool)
+    argmax = np.array([1, 0, 1, 0, 0], bool)
+    assert paired_counts({"argmax": argmax, "mean": mean}, "mean") == {"argmax": {"won": 1, "lost": 2}}
 
 
 def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None):
