@@ -116,7 +116,9 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
                 "tasks": list(env.suite.task_names), "image_size": env.image_size,
                 "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
                           "speed_range": list(speed_range)},
-                "sft": {"steps": best["steps"], "batch_size": batch_size, "lr": lr, "ema_decay": ema_decay},
+                # the cosine schedule's length decides the weights at a given step, so it is recorded too
+                "sft": {"steps": best["steps"], "schedule_steps": max_steps, "batch_size": batch_size, "lr": lr,
+                        "ema_decay": ema_decay},
                 "regime": name, "tag": tag,
                 "band": spec["band"]}
         path = os.path.join(out, f"{suite}_{name}{tag}")
@@ -154,6 +156,8 @@ def write_index(out: str) -> dict:
             calib = json.load(f)
         index.setdefault(meta["suite"], {})[meta["regime"] + meta.get("tag", "")] = {
             "steps": calib["chosen_steps"], "success": overall["rate"], "ci95": overall["ci95"],
+            # bases made before it was recorded say null: see docs/RESULTS.md for their commands
+            "schedule_steps": meta.get("sft", {}).get("schedule_steps"),
             "per_task": meta["demos"]["per_task"],
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
             "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],

@@ -1,5 +1,6 @@
 """Fast tests (no MJX): config validation and CLI errors, action statistics, horizon rules, Wilson CIs."""
 
+import os
 import subprocess
 import sys
 
@@ -21,7 +22,13 @@ def test_default_config_file_loads():
 
 @pytest.mark.parametrize("path", sorted(__import__("glob").glob("configs/*.yaml")))
 def test_every_shipped_config_is_valid(path):
-    load_config(path)
+    cfg = load_config(path)
+    # a config that starts from a shipped base names one the repository holds, of its own suite and kind
+    if cfg.ttrl.base and cfg.ttrl.base.startswith("bases/"):
+        import json
+        with open(os.path.join(cfg.ttrl.base, "policy.json")) as f:
+            meta = json.load(f)
+        assert (meta["suite"], meta["policy"]["kind"]) == (cfg.env.suite, cfg.policy.kind)
 
 
 @pytest.mark.parametrize("override, field, allowed", [

@@ -57,14 +57,15 @@ def test_paired_counts_against_the_chosen_rule():
     assert paired_counts({"argmax": argmax, "mean": mean}, "mean") == {"argmax": {"won": 1, "lost": 2}}
 
 
-def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None):
+def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None, schedule_steps=None):
     os.makedirs(folder)
     demos = {"per_task": 50, "seed": 0, "episodes": 500}
     if speed_range is not None:
         demos["speed_range"] = speed_range
     policy = policy or {"kind": regime.split("_")[0]}
     with open(os.path.join(folder, "policy.json"), "w") as f:
-        json.dump({"suite": suite, "regime": regime, "demos": demos, "policy": policy}, f)
+        sft = {"steps": steps} if schedule_steps is None else {"steps": steps, "schedule_steps": schedule_steps}
+        json.dump({"suite": suite, "regime": regime, "demos": demos, "policy": policy, "sft": sft}, f)
     with open(os.path.join(folder, "eval.json"), "w") as f:
         json.dump({"overall": {"rate": rate, "ci95": [rate - 0.04, rate + 0.04]}}, f)
     with open(os.path.join(folder, "calibration.json"), "w") as f:
@@ -73,7 +74,7 @@ def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None
 
 def test_write_index_reads_every_base_folder(tmp_path):
     _fake_base(tmp_path / "spatial_discrete_full", "spatial", "discrete_full", 0.852, 5000, [0.9, 1.0],
-               {"kind": "discrete", "decode": "mean"})
+               {"kind": "discrete", "decode": "mean"}, schedule_steps=6000)
     _fake_base(tmp_path / "object_discrete_full", "object", "discrete_full", 0.4, 1000)  # before the pace option
     _fake_base(tmp_path / "goal_flow_fewshot", "goal", "flow_fewshot", 0.5, 1000)
     os.makedirs(tmp_path / "not_a_base")
@@ -89,6 +90,9 @@ def test_write_index_reads_every_base_folder(tmp_path):
     assert index["spatial"]["discrete_full"]["speed_range"] == [0.9, 1.0]
     assert index["object"]["discrete_full"]["speed_range"] == [0.55, 1.0]
     assert index["object"]["discrete_full"]["steps"] == 1000
+    # the SFT schedule's length, where the base records it
+    assert index["spatial"]["discrete_full"]["schedule_steps"] == 6000
+    assert index["object"]["discrete_full"]["schedule_steps"] is None
 
 
 def test_shipped_bases_index_matches_their_folders(tmp_path):
