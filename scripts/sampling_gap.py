@@ -4,6 +4,8 @@ test-time RL rolls out with (what the update improves), on the same fixed evalua
     python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 10 --temperatures 1.0 1.6
     python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 10 --temperatures \
         --decodes argmax smoothed:2 smoothed:4 mean      # discrete greedy decoding rules, same states
+    python scripts/sampling_gap.py --base bases/object_discrete_full --inits 20 --temperatures \
+        --decodes mean --execute 8 4 2                   # actions executed per chunk before re-planning
 
 A large gap means gains of the sampled policy need not show in the greedy evaluation (docs/RESULTS.md).
 Every row is evaluated on the same fixed states, so rows can be compared episode by episode (the JSON
@@ -28,6 +30,7 @@ def main(argv=None):
     from t2vla_jax.actions import ActionStats
     from t2vla_jax.config import PolicyConfig
     from t2vla_jax.policies import make_policy
+    from t2vla_jax.rollout import check_execute
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True, help="a policy folder written by calibrate or the sft stage")
@@ -38,6 +41,8 @@ def main(argv=None):
                         "(default: the base's own rule)")
     p.add_argument("--checkpoint", default=None, metavar="RUN_DIR:EPOCH",
                    help="evaluate the policy of a test-time RL run's checkpoint (started from --base) instead")
+    p.add_argument("--execute", type=int, nargs="+", default=[None],
+                   help="actions of each chunk executed before re-planning, one row per value (default: the whole chunk)")
     p.add_argument("--seeds", type=int, default=1, help="sampling seeds per temperature")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -50,6 +55,11 @@ def main(argv=None):
     decodes = [(rule, make_policy(_with_decode(pcfg, rule))) for rule in args.decodes or []] or [(None, policy)]
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
     spec = observation_spec(meta["image_size"])
+    for k in args.execute:  # refused before any compilation
+        try:
+            check_execute(k, policy.horizon)
+        except ValueError as e:
+            raise SystemExit(f"--execute: {e}")
     params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), spec))
     stats = ActionStats.from_json(meta["action_stats"])
     if args.checkpoint:
@@ -62,26 +72,32 @@ def main(argv=None):
         lo, hi = evaluate.wilson_interval(k, n)
         rows.append({"mode": mode, "successes": k, "episodes": n, "rate": k / n, "ci95": [lo, hi],
                      "seconds": round(seconds, 1), "per_episode": np.asarray(success, int).ravel().tolist()})
-        print(f"{mode:16} {100 * k / n:5.1f}%  [{100 * lo:.1f}, {100 * hi:.1f}]  ({n} episodes, {seconds:.0f} s)",
+        print(f"{mode:22} {100 * k / n:5.1f}%  [{100 * lo:.1f}, {100 * hi:.1f}]  ({n} episodes, {seconds:.0f} s)",
               flush=True)
 
-    for rule, rule_policy in decodes:
-        t0 = time.time()
-        success = np.asarray(evaluate.make_evaluator(env, rule_policy, stats, **kw)(params)[0])
-        record("greedy" if rule is None else f"greedy {rule}", success, time.time() - t0)
-    sampler = evaluate.make_evaluator(env, policy, stats, sample=True, **kw)
-    for temperature in args.temperatures:
-        for seed in range(args.seeds):
+    def label(mode, k):
+        return mode if k is None else f"{mode} exec {k}"
+
+    for k in args.execute:
+        for rule, rule_policy in decodes:
             t0 = time.time()
-            success = np.asarray(sampler(params, temperature, jax.random.PRNGKey(seed))[0])
-            record(f"T={temperature:g} seed {seed}", success, time.time() - t0)
+            success = np.asarray(evaluate.make_evaluator(env, rule_policy, stats, execute=k, **kw)(params)[0])
+            record(label("greedy" if rule is None else f"greedy {rule}", k), success, time.time() - t0)
+    for k in args.execute:
+        sampler = evaluate.make_evaluator(env, policy, stats, sample=True, execute=k, **kw) if args.temperatures else None
+        for temperature in args.temperatures:
+            for seed in range(args.seeds):
+                t0 = time.time()
+                success = np.asarray(sampler(params, temperature, jax.random.PRNGKey(seed))[0])
+                record(label(f"T={temperature:g} seed {seed}", k), success, time.time() - t0)
     base_row = rows[0]
     for row in rows[1:]:
         a, b = np.asarray(row["per_episode"]), np.asarray(base_row["per_episode"])
         row["paired"] = {"vs": base_row["mode"], "wins": int(np.sum(a > b)), "losses": int(np.sum(a < b))}
-        print(f"{row['mode']:16} vs {base_row['mode']}: {row['paired']['wins']} episodes won, "
+        print(f"{row['mode']:22} vs {base_row['mode']}: {row['paired']['wins']} episodes won, "
               f"{row['paired']['losses']} lost", flush=True)
-    result = {"base": args.base, "checkpoint": args.checkpoint, "suite": meta["suite"], "inits": args.inits, "backend": jax.default_backend(),
+    result = {"base": args.base, "checkpoint": args.checkpoint, "suite": meta["suite"], "inits": args.inits,
+              "execute": args.execute, "backend": jax.default_backend(),
               "device": str(jax.devices()[0].device_kind), "rows": rows}
     if args.out:
         with open(args.out, "w") as f:

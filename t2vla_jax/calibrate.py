@@ -59,7 +59,7 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",)):
+                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32):
     import jax
     import numpy as np
 
@@ -68,7 +68,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
     from t2vla_jax.config import PolicyConfig
     from t2vla_jax.policies import make_policy
 
-    env, _ = make_suite(suite, tasks=tasks)
+    env, _ = make_suite(suite, tasks=tasks, image_size=image_size)
     t0 = time.time()
     full = demos.generate(env, full_demos, seed, speed_range=speed_range)
     log(f"{suite}: {full['meta']['episodes']} demos in {time.time() - t0:.0f} s")
@@ -178,6 +178,8 @@ def main(argv=None):
     p.add_argument("--out", default="bases")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", default="small")
+    p.add_argument("--image-size", type=int, default=32,
+                   help="camera images' side in pixels (the policy sees the scene only through them)")
     p.add_argument("--fewshot", type=int, default=5)
     p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
     p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
@@ -198,6 +200,8 @@ def main(argv=None):
     p.add_argument("--tag", default="", help="suffix of the base folders (OUT/<suite>_<regime><tag>)")
     p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
     args = p.parse_args(argv)
+    if not 8 <= args.image_size <= 256:
+        p.error(f"--image-size must be in 8..256 pixels, got {args.image_size}")
     os.makedirs(args.out, exist_ok=True)
     deadline = time.time() + args.budget_s
     log_path = os.path.join(args.out, "calibration.log")
@@ -219,6 +223,7 @@ def main(argv=None):
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
                                        ema_decay=args.ema_decay, tag=args.tag, decodes=tuple(dict.fromkeys(args.decode)),
+                                       image_size=args.image_size,
                                        deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2vla_jax.rollout import horizon_chunks, rollout, success_within
+from t2vla_jax.rollout import check_execute, horizon_chunks, rollout, success_within
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -36,13 +36,15 @@ def video_episodes(n_tasks: int, n_inits: int, n_videos: int) -> list[int]:
 
 
 def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0,
-                   sample: bool = False):
+                   sample: bool = False, execute: int | None = None):
     """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
     episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i).
 
     ``sample=True`` evaluates the sampling policy instead of the greedy one: ``evaluate(params,
-    temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level)."""
-    chunk = policy.horizon
+    temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level).
+    ``execute`` runs only the first actions of each chunk before re-planning (``rollout``); the episode
+    keeps its horizon in environment steps."""
+    chunk = check_execute(execute, policy.horizon)
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)
@@ -54,7 +56,7 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
         keys = jax.random.split(jax.random.PRNGKey(0), tasks.shape[0])  # unused: the inits are fixed
         state = jax.vmap(env.reset_to)(keys, tasks, inits)
         _, rec = rollout(env, policy, params, stats, state, key, n_chunks=n_chunks, greedy=not sample,
-                         temperature=temperature, record_qpos=n_videos > 0)
+                         temperature=temperature, record_qpos=n_videos > 0, execute=chunk)
         limit = horizon_chunks(state.info["horizon"], chunk, n_chunks) * chunk
         success = success_within(rec["success"], limit)
         t = jnp.arange(rec["success"].shape[1])[None]

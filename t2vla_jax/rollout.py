@@ -1,5 +1,6 @@
 """Policy rollouts on MJX: a ``lax.scan`` over policy calls, each sampling (or greedily decoding) an action
-chunk of H steps that an inner ``lax.scan`` executes open-loop; the camera renders once per chunk.
+chunk of H steps that an inner ``lax.scan`` executes open-loop (all H, or the first ``execute`` of them
+before the policy is asked again); the camera renders once per chunk.
 
 Everything is batched over environments on the leading axis and jittable; ``n_chunks`` and the mode are
 static. What is recorded:
@@ -23,8 +24,13 @@ from t2vla_jax.actions import ActionStats
 
 
 def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: int, greedy: bool = False,
-            temperature=1.0, ref_params=None, record_qpos: bool = False):
-    """Run ``n_chunks`` chunks from the batched env ``state``; returns (final state, records dict)."""
+            temperature=1.0, ref_params=None, record_qpos: bool = False, execute: int | None = None):
+    """Run ``n_chunks`` chunks from the batched env ``state``; returns (final state, records dict).
+
+    ``execute``: actions of each chunk executed before re-planning (default: all ``policy.horizon``); the
+    per-step records then hold ``execute`` steps per chunk. Shorter execution is closed-loop more often
+    (receding horizon) at the price of more policy calls and renders."""
+    execute = check_execute(execute, policy.horizon)
     step = jax.vmap(lambda s, a: env.step(s, a, observe=False))
     observe = jax.vmap(env.observe)
     ee_pose = jax.vmap(env.ee_pose)
@@ -36,7 +42,7 @@ def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: in
             aux = None
         else:
             chunk, aux = policy.sample(params, obs, key, temperature)
-        env_chunk = stats.denormalize(chunk)
+        env_chunk = stats.denormalize(chunk[:, :execute])
         ee0, _, open0 = ee_pose(state.pipeline_state)
 
         def inner(s, a):
@@ -47,7 +53,7 @@ def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: in
         state, (success, ee, qpos) = jax.lax.scan(inner, state, jnp.swapaxes(env_chunk, 0, 1))
         ee1, _, open1 = ee_pose(state.pipeline_state)
         state = state.replace(obs=observe(state.pipeline_state, state.info["task_id"]))
-        out = {"action": chunk, "success": jnp.swapaxes(success, 0, 1), "ee": jnp.swapaxes(ee, 0, 1),
+        out = {"action": chunk[:, :execute], "success": jnp.swapaxes(success, 0, 1), "ee": jnp.swapaxes(ee, 0, 1),
                "motion": jnp.linalg.norm(ee1 - ee0, axis=-1) + FINGER_OPEN * jnp.abs(open1 - open0)}
         if record_qpos:
             out["qpos"] = jnp.swapaxes(qpos, 0, 1)
@@ -68,6 +74,15 @@ def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: in
         x = rec[k]
         rec[k] = x.reshape(x.shape[0], -1, *x.shape[3:])
     return state, rec
+
+
+def check_execute(execute, horizon: int) -> int:
+    """The number of actions of a chunk to execute: ``None`` means all of them; else 1..horizon."""
+    if execute is None:
+        return horizon
+    if not isinstance(execute, int) or isinstance(execute, bool) or not 1 <= execute <= horizon:
+        raise ValueError(f"execute must be an integer in 1..{horizon} (the policy's chunk length), got {execute!r}")
+    return execute
 
 
 def horizon_chunks(horizon, chunk: int, n_chunks: int):

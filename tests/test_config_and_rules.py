@@ -132,3 +132,11 @@ def test_kl_reduction_reaches_the_scoring_phase():
     assert scoring_config(load_config("configs/ablation_kl_mean.yaml", [])).kl_reduce == "mean"
     with pytest.raises(ValueError, match="scoring.kl_reduce must be one of"):
         ScoringConfig(kl_reduce="max")
+
+
+@pytest.mark.parametrize("execute", [0, 9, 2.5, True])
+def test_execute_out_of_range_is_refused_with_the_allowed_range(execute):
+    from t2vla_jax.rollout import check_execute
+    with pytest.raises(ValueError, match=r"1\.\.8"):
+        check_execute(execute, 8)
+    assert check_execute(None, 8) == 8 and check_execute(3, 8) == 3

@@ -168,6 +168,29 @@ def test_evaluator(env, base):
     assert "press_button" in evaluate.markdown_table(s)
 
 
+def test_shorter_execution_replans_after_execute_actions(env, base):
+    """``execute=4`` runs the first 4 actions of each greedy chunk, then asks the policy again. A stub
+    policy that always proposes the same ramp of 8 actions makes it visible: steps 4-7 repeat the ramp's
+    first 4 actions instead of its last 4, and 2 chunks make 8 recorded steps."""
+    import types
+
+    from t2vla_jax.rollout import rollout
+
+    _, _, _, stats = base
+    ramp = jnp.linspace(-0.8, 0.8, 8)[:, None] * jnp.ones((8, 7))
+    stub = types.SimpleNamespace(horizon=8, greedy=lambda params, obs: jnp.broadcast_to(ramp, (obs["proprio"].shape[0], 8, 7)))
+    tasks, inits = jnp.array([0, 1], jnp.int32), jnp.array([0, 1], jnp.int32)
+    state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), 2), tasks, inits)
+    run = jax.jit(lambda s, execute, n_chunks: rollout(env, stub, None, stats, s, jax.random.PRNGKey(0),
+                                                       n_chunks=n_chunks, greedy=True, execute=execute)[1],
+                  static_argnums=(1, 2))
+    full, short = run(state, None, 1), run(state, 4, 2)
+    assert short["action"].shape == full["action"].shape == (2, 8, 7)
+    assert short["success"].shape == (2, 8) and short["motion"].shape == (2, 2)
+    np.testing.assert_allclose(np.asarray(full["action"][0]), np.asarray(ramp))
+    np.testing.assert_allclose(np.asarray(short["action"][0]), np.asarray(jnp.concatenate([ramp[:4], ramp[:4]])))
+
+
 def test_sampling_evaluator_temperature_and_key_are_live(env, base):
     """The sampling evaluator (scripts/sampling_gap.py) is one compile for every temperature and key:
     near-zero temperature decodes the argmax whatever the key; at 1.6 the key changes the episode."""

@@ -242,3 +242,10 @@ def test_null_decode_takes_the_bases_rule(tmp_path):
         json.dump({"policy": {"kind": "discrete"}}, f)
     assert resolve_decode(load_config(None, ["stage=eval", f"ttrl.base={base}"])) == "argmax"
     assert resolve_decode(load_config(None, ["stage=pipeline"])) == "argmax"
+
+
+def test_calibrate_refuses_a_bad_image_size_before_any_work(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", "--image-size", "4", "--out", str(tmp_path / "c")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2 and "--image-size" in out.stderr and "8..256" in out.stderr
+    assert not (tmp_path / "c").exists()
