@@ -84,7 +84,7 @@ def main(argv=None):
             success = np.asarray(evaluate.make_evaluator(env, rule_policy, stats, execute=k, **kw)(params)[0])
             record(label("greedy" if rule is None else f"greedy {rule}", k), success, time.time() - t0)
     for k in args.execute:
-        sampler = evaluate.make_evaluator(env, policy, stats, sample=True, execute=k, **kw) if args.temperatures else None
+        sampler = evaluate.make_evaluator(env, policy, stats, sample=True, execute=k, **kw)  # compiles on first call
         for temperature in args.temperatures:
             for seed in range(args.seeds):
                 t0 = time.time()

@@ -84,22 +84,22 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         # asked for is evaluated on the same checkpoints (SFT does not depend on it), one evaluator each.
         rules = list(decodes) if spec["kind"] == "discrete" else [None]
         pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, **({"decode": r} if r else {})) for r in rules}
-        policy = make_policy(pcfgs[rules[0]])
+        policies = {r: make_policy(c) for r, c in pcfgs.items()}
+        policy = policies[rules[0]]
         stats = demos.action_stats(data)
-        evaluators = {r: evaluate.make_evaluator(env, make_policy(c), stats, n_inits=inits) for r, c in pcfgs.items()}
+        evaluators = {r: evaluate.make_evaluator(env, p, stats, n_inits=inits) for r, p in policies.items()}
         curve = []
         t1 = time.time()
 
         def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluators=evaluators):
             host = jax.tree_util.tree_map(np.asarray, params)
-            rates, per_episode = [], {}
+            rates = []
             for rule, evaluator in evaluators.items():
                 success = np.asarray(evaluator(params)[0])
-                per_episode[rule] = success
                 entry = {"steps": step, "success": float(success.mean())}
                 if rule is not None:
                     entry["decode"] = rule
-                curve.append({**entry, "params": host, "per_episode": success, "all_rules": per_episode})
+                curve.append({**entry, "params": host, "per_episode": success})
                 rates.append(float(success.mean()))
             by_rule = ", ".join(f"{r} {v:.3f}" if r else f"{v:.3f}" for r, v in zip(evaluators, rates))
             log(f"{suite}/{name}: {step} steps, success {by_rule} ({time.time() - t1:.0f} s)")
@@ -127,11 +127,12 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             json.dump(summary, f, indent=1)
         with open(os.path.join(path, "eval.md"), "w") as f:
             f.write(evaluate.markdown_table(summary, f"{suite} {name} ({best['steps']} SFT steps)") + "\n")
-        calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode", "all_rules")} for c in curve]
+        calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode")} for c in curve]
         record = {"chosen_steps": best["steps"], "curve": calib, "band": spec["band"]}
         if len(rules) > 1:
             record["chosen_decode"] = rule
-            record["paired_vs_chosen"] = paired_counts(best["all_rules"], rule)
+            at_best = {c["decode"]: c["per_episode"] for c in curve if c["steps"] == best["steps"]}
+            record["paired_vs_chosen"] = paired_counts(at_best, rule)
         with open(os.path.join(path, "calibration.json"), "w") as f:
             json.dump(record, f, indent=1)
         results[name] = {"steps": best["steps"], "success": best["success"], "ci95": summary["overall"]["ci95"],
