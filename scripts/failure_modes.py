@@ -1,0 +1,129 @@
+"""Why a base policy fails its pick-and-place tasks: each greedy episode sorted into one outcome.
+
+For every task whose first plan step is ``pick_place A -> B``, an episode (greedy decoding, the fixed
+evaluation states) is, in this order of checks:
+
+  success        the task's predicate held at some step (LIBERO's rule);
+  lifted         A was raised >= 3 cm but the task did not succeed (dropped, misplaced, wrong place);
+  wrong object   another movable object was raised >= 3 cm, A was not;
+  reached        the fingers came down to A (gripper within 1.5 cm of A in xy, <= 5 cm above it) and
+                 nothing was lifted: a missed or slipped grasp;
+  not reached    the gripper never came down to A.
+
+``closest_mm`` is the gripper's closest xy approach to A while low, per outcome (median): millimetres of
+aim error are what a better view of the scene could remove.
+
+    python scripts/failure_modes.py --base bases/goal_discrete_full --inits 20 \
+        --json docs/measurements/failure_modes/goal_discrete_full.json
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
+
+OUTCOMES = ("success", "lifted", "wrong object", "reached", "not reached")
+LIFT_M, REACH_XY_M, REACH_Z_M = 0.03, 0.015, 0.05
+
+
+def classify(success, ee, obj_pos, target):
+    """Outcome index (OUTCOMES) and the closest low xy approach (m) of one episode.
+
+    success (T,) bool; ee (T, 3) gripper origin; obj_pos (T, n_movable, 3); target: A's movable index."""
+    import numpy as np
+
+    lift = obj_pos[:, :, 2].max(0) - obj_pos[0, :, 2]  # (n_movable,)
+    a = obj_pos[:, target]
+    xy = np.linalg.norm(ee[:, :2] - a[:, :2], axis=-1)
+    low = (ee[:, 2] - a[:, 2]) <= REACH_Z_M
+    closest = float(xy[low].min()) if low.any() else float("inf")
+    others = np.delete(lift, target)
+    if success.any():
+        return 0, closest
+    if lift[target] >= LIFT_M:
+        return 1, closest
+    if others.size and others.max() >= LIFT_M:
+        return 2, closest
+    return (3 if closest <= REACH_XY_M else 4), closest
+
+
+def main(argv=None):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from envs.env import make_suite, observation_spec
+    from envs.tasks import SKILLS
+    from t2vla_jax import checkpoint
+    from t2vla_jax.actions import ActionStats
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.evaluate import n_chunks_for
+    from t2vla_jax.policies import make_policy
+    from t2vla_jax.rollout import rollout
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--base", required=True, help="a policy folder written by calibrate or the sft stage")
+    p.add_argument("--inits", type=int, default=20, help="fixed evaluation states per task (1..50)")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    if not 1 <= args.inits <= 50:
+        p.error(f"--inits must be in 1..50, got {args.inits}")
+
+    meta = checkpoint.load_policy_meta(args.base)
+    policy = make_policy(PolicyConfig(**meta["policy"]))
+    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
+    params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), observation_spec(meta["image_size"])))
+    stats = ActionStats.from_json(meta["action_stats"])
+    ta = env._task_arrays
+    movable_of = {e: i for i, e in enumerate(j for j, o in enumerate(env.suite.objects) if o.movable)}
+    picks = [t for t in range(env.n_tasks) if int(ta["plan_skill"][t, 0]) == SKILLS.index("pick_place")]
+    if not picks:
+        raise SystemExit(f"suite {meta['suite']!r} has no task that starts with pick_place")
+    tasks = jnp.asarray(np.repeat(picks, args.inits), jnp.int32)
+    inits = jnp.asarray(np.tile(np.arange(args.inits), len(picks)), jnp.int32)
+    n_chunks = n_chunks_for(env, policy.horizon, None)
+
+    @jax.jit
+    def run(params):
+        state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), tasks.shape[0]), tasks, inits)
+        _, rec = rollout(env, policy, params, stats, state, jax.random.PRNGKey(0), n_chunks=n_chunks,
+                         greedy=True, record_qpos=True)
+        idx = jnp.asarray(env._free_qadr)[:, None] + jnp.arange(3)[None]
+        return rec["success"], rec["ee"], rec["qpos"][:, :, idx]
+
+    t0 = time.time()
+    success, ee, obj = (np.asarray(x) for x in run(params))
+    horizon = np.asarray(env.tasks.horizon)[np.asarray(tasks)]
+    result = {"base": args.base, "suite": meta["suite"], "inits": args.inits, "decode": meta["policy"].get("decode"),
+              "device": f"{jax.devices()[0].platform} {getattr(jax.devices()[0], 'device_kind', '')}",
+              "seconds": round(time.time() - t0, 1), "tasks": {}}
+    print(f"{len(tasks)} episodes in {time.time() - t0:.0f} s\n")
+    print("| task | " + " | ".join(OUTCOMES) + " | closest approach, mm (median: reached / not reached) |")
+    print("| --- |" + " ---: |" * (len(OUTCOMES) + 1))
+    for k, t in enumerate(picks):
+        target = movable_of[int(ta["plan_a"][t, 0])]
+        rows = [classify(success[e, :h], ee[e, :h], obj[e, :h], target)
+                for e, h in zip(range(k * args.inits, (k + 1) * args.inits), horizon[k * args.inits:(k + 1) * args.inits])]
+        counts = [sum(r[0] == o for r in rows) for o in range(len(OUTCOMES))]
+        med = {OUTCOMES[o]: float(np.median([r[1] for r in rows if r[0] == o])) * 1000
+               for o in (3, 4) if counts[o]}
+        name = env.suite.tasks[t].name
+        result["tasks"][name] = {"counts": dict(zip(OUTCOMES, counts)), "closest_mm_median": med,
+                                 "closest_mm": [round(r[1] * 1000, 1) for r in rows], "outcome": [r[0] for r in rows]}
+        print(f"| {name} | " + " | ".join(str(c) for c in counts) + " | "
+              + " / ".join(f"{med[o]:.0f}" if o in med else "-" for o in ("reached", "not reached")) + " |")
+    total = [sum(v["counts"][o] for v in result["tasks"].values()) for o in OUTCOMES]
+    result["total"] = dict(zip(OUTCOMES, total))
+    print("| **all** | " + " | ".join(f"**{c}**" for c in total) + " | |")
+    if args.json:
+        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+    return result
+
+
+if __name__ == "__main__":
+    main()
