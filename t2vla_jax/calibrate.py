@@ -59,7 +59,7 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32):
+                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0):
     import jax
     import numpy as np
 
@@ -83,7 +83,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE). Every rule
         # asked for is evaluated on the same checkpoints (SFT does not depend on it), one evaluator each.
         rules = list(decodes) if spec["kind"] == "discrete" else [None]
-        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, **({"decode": r} if r else {})) for r in rules}
+        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, keypoints=keypoints, **({"decode": r} if r else {})) for r in rules}
         policies = {r: make_policy(c) for r, c in pcfgs.items()}
         policy = policies[rules[0]]
         stats = demos.action_stats(data)
@@ -181,6 +181,8 @@ def main(argv=None):
     p.add_argument("--size", default="small")
     p.add_argument("--image-size", type=int, default=32,
                    help="camera images' side in pixels (the policy sees the scene only through them)")
+    p.add_argument("--keypoints", type=int, default=0,
+                   help="spatial-softmax keypoint tokens of the image encoder (0: none; policy.keypoints)")
     p.add_argument("--fewshot", type=int, default=5)
     p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
     p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
@@ -203,6 +205,10 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not 8 <= args.image_size <= 256:
         p.error(f"--image-size must be in 8..256 pixels, got {args.image_size}")
+    from t2vla_jax.policies.backbone import MAX_KEYPOINTS
+
+    if not 0 <= args.keypoints <= MAX_KEYPOINTS:
+        p.error(f"--keypoints must be in 0..{MAX_KEYPOINTS}, got {args.keypoints}")
     os.makedirs(args.out, exist_ok=True)
     deadline = time.time() + args.budget_s
     log_path = os.path.join(args.out, "calibration.log")
@@ -224,7 +230,7 @@ def main(argv=None):
                                        fewshot=args.fewshot, max_steps=args.max_steps, eval_every=args.eval_every,
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
                                        ema_decay=args.ema_decay, tag=args.tag, decodes=tuple(dict.fromkeys(args.decode)),
-                                       image_size=args.image_size,
+                                       image_size=args.image_size, keypoints=args.keypoints,
                                        deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")

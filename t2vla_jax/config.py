@@ -40,6 +40,7 @@ class PolicyConfig:
     decode_sigma: float = 2.0  # discrete only: smoothing width in bins for decode=smoothed
     denoise_steps: int = 5  # flow only
     noise_level: float = 0.5  # flow only: a in sigma_t = a * sqrt(t / (1 - t))
+    keypoints: int = 0  # spatial-softmax keypoint tokens of the image encoder (0: patch tokens only)
 
 
 @dataclasses.dataclass
@@ -258,6 +259,7 @@ def validate(cfg: Config) -> Config:
     from envs.tasks import SUITES, load_suite
     from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES
     from t2vla_jax.reward import KL_REDUCTIONS
+    from t2vla_jax.policies.backbone import MAX_KEYPOINTS
     from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
 
@@ -289,6 +291,7 @@ def validate(cfg: Config) -> Config:
     _float("policy.decode_sigma", p.decode_sigma, 0, open_lo=True)
     _int("policy.denoise_steps", p.denoise_steps, 2, 64)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
+    _int("policy.keypoints", p.keypoints, 0, MAX_KEYPOINTS)
 
     d = cfg.demos
     _int("demos.per_task", d.per_task, 1, 1000)

@@ -60,6 +60,8 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["sft.ema_decay=1.0"])
     with pytest.raises(ConfigError, match=r"policy.decode must be one of \['argmax', 'smoothed', 'mean'\]"):
         load_config(None, ["policy.decode=mode"])
+    with pytest.raises(ConfigError, match=r"policy.keypoints must be an integer in \[0, 64\]"):
+        load_config(None, ["policy.keypoints=65"])
 
 
 def test_override_parsing():

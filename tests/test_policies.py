@@ -87,6 +87,37 @@ def test_sft_overfits_one_demonstration(discrete):
     np.testing.assert_array_equal(actions_to_tokens(pol.greedy(params, obs), 32), actions_to_tokens(target, 32))
 
 
+def test_spatial_softmax_finds_a_bright_spot():
+    from t2vla_jax.policies.backbone import SpatialSoftmax
+
+    feat = np.zeros((1, 8, 8, 1), np.float32)
+    feat[0, 2, 5, 0] = 1.0  # row 2 (y), column 5 (x)
+    params = {"params": {"Conv_0": {"kernel": jnp.full((1, 1, 1, 1), 50.0), "bias": jnp.zeros(1)},
+                         "log_temperature": jnp.zeros(())}}
+    xy = SpatialSoftmax(1).apply(params, jnp.asarray(feat))
+    grid = np.linspace(-1, 1, 8)
+    np.testing.assert_allclose(np.asarray(xy)[0, 0], [grid[5], grid[2]], atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["discrete", "flow"])
+def test_keypoint_tokens_follow_the_image(kind):
+    """With keypoints the encoder adds K tokens; a policy still samples, re-scores and decodes, and a
+    moved bright spot changes its output (the keypoints read the image)."""
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.policies import make_policy
+
+    pol = make_policy(PolicyConfig(kind=kind, size="tiny", horizon=2, keypoints=4), vocab_size=64)
+    params = pol.init(jax.random.PRNGKey(0), SPEC)
+    assert params["params"]["backbone" if kind == "flow" else "Backbone_0"]["kp_embed"].shape == (4, 32)
+    obs = _obs(2)
+    chunk, aux = pol.sample(params, obs, jax.random.PRNGKey(1), 1.0)
+    np.testing.assert_allclose(pol.log_prob(params, obs, aux), aux.log_prob, rtol=1e-5, atol=1e-5)
+    dark = {**obs, "image": jnp.zeros_like(obs["image"])}
+    moved = [dark["image"].at[:, r:r + 2, c:c + 2].set(255) for r, c in ((2, 2), (12, 12))]
+    out = [np.asarray(pol.greedy(params, {**dark, "image": im})) for im in moved]
+    assert not np.allclose(out[0], out[1])
+
+
 def test_bad_config():
     with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'small', 'base'\]"):
         DiscretePolicy(size="huge")
@@ -94,6 +125,8 @@ def test_bad_config():
         DiscretePolicy(decode="mode")
     with pytest.raises(ValueError, match="policy.decode_sigma must be > 0"):
         DiscretePolicy(decode="smoothed", decode_sigma=0.0)
+    with pytest.raises(ValueError, match=r"policy.keypoints must be in 0..64"):
+        DiscretePolicy(keypoints=-1)
 
 
 def _ragged_logits(n_bins=32):

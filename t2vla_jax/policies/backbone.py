@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 SIZES = {
@@ -16,15 +17,21 @@ SIZES = {
 }
 
 
+MAX_KEYPOINTS = 64
+
+
 @dataclasses.dataclass(frozen=True)
 class BackboneConfig:
     size: str = "tiny"
     vocab_size: int = 64
     n_queries: int = 56
+    keypoints: int = 0  # spatial-softmax keypoint tokens (0: none, the patch tokens alone)
 
     def __post_init__(self):
         if self.size not in SIZES:
             raise ValueError(f"policy.size must be one of {list(SIZES)}, got {self.size!r}")
+        if not 0 <= self.keypoints <= MAX_KEYPOINTS:
+            raise ValueError(f"policy.keypoints must be in 0..{MAX_KEYPOINTS}, got {self.keypoints}")
 
     @property
     def dims(self) -> dict:
@@ -45,6 +52,25 @@ class Block(nn.Module):
         return x + nn.Dense(self.width)(nn.gelu(h))
 
 
+class SpatialSoftmax(nn.Module):
+    """Expected image coordinates (x, y in [-1, 1]) of ``n`` learned feature maps, each a softmax over
+    positions (Levine et al. 2016, "End-to-end training of deep visuomotor policies"). A coordinate is
+    a weighted mean over the whole map, so it resolves positions finer than one stride-2 patch token,
+    which is what grasping a 2-pixel cube needs (docs/RESULTS.md, "Why cubes are missed")."""
+
+    n: int
+
+    @nn.compact
+    def __call__(self, feat):  # (B, h, w, C) -> (B, n, 2)
+        logits = nn.Conv(self.n, (1, 1))(feat)
+        b, h, w, _ = logits.shape
+        log_t = self.param("log_temperature", nn.initializers.zeros, ())
+        p = jax.nn.softmax(logits.reshape(b, h * w, self.n) / jnp.exp(log_t), axis=1)
+        ys, xs = jnp.meshgrid(jnp.linspace(-1.0, 1.0, h), jnp.linspace(-1.0, 1.0, w), indexing="ij")
+        grid = jnp.stack([xs.ravel(), ys.ravel()], -1)  # (h * w, 2)
+        return jnp.einsum("bpk,pc->bkc", p, grid)
+
+
 class Backbone(nn.Module):
     cfg: BackboneConfig
 
@@ -53,16 +79,23 @@ class Backbone(nn.Module):
         d = self.cfg.dims
         w = d["width"]
         img = obs["image"].astype(jnp.float32) / 255.0 - 0.5
-        for c in d["channels"]:
+        for i, c in enumerate(d["channels"]):
             img = nn.gelu(nn.Conv(c, (3, 3), strides=2)(img))
+            if i == 0:
+                half_res = img  # the finest feature map: where keypoints are found
         img_tok = nn.Dense(w)(img.reshape(img.shape[0], -1, img.shape[-1]))
+        img_tok = img_tok + self.param("img_pos", nn.initializers.normal(0.02), img_tok.shape[1:])
+        if self.cfg.keypoints:
+            feat = nn.gelu(nn.Conv(d["channels"][min(1, len(d["channels"]) - 1)], (3, 3))(half_res))
+            kp = SpatialSoftmax(self.cfg.keypoints)(feat)  # (B, K, 2)
+            kp_tok = nn.Dense(w)(kp) + self.param("kp_embed", nn.initializers.normal(0.02), (self.cfg.keypoints, w))
+            img_tok = jnp.concatenate([img_tok, kp_tok], axis=1)
         instr = obs["instruction"]
         lang = nn.Embed(self.cfg.vocab_size, w)(instr)
         lang = lang + self.param("lang_pos", nn.initializers.normal(0.02), (instr.shape[-1], w))
         prop = nn.Dense(w)(nn.gelu(nn.Dense(w)(obs["proprio"])))[:, None]
         queries = jnp.broadcast_to(self.param("queries", nn.initializers.normal(0.02), (self.cfg.n_queries, w)),
                                    (img.shape[0], self.cfg.n_queries, w))
-        img_tok = img_tok + self.param("img_pos", nn.initializers.normal(0.02), img_tok.shape[1:])
         x = jnp.concatenate([img_tok, lang, prop, queries], axis=1)
         # Padding words (id 0) are never attended to.
         valid = jnp.concatenate([jnp.ones(img_tok.shape[:2], bool), instr != 0,

@@ -63,6 +63,7 @@ class DiscretePolicy:
     n_bins: int = 256
     size: str = "tiny"
     vocab_size: int = 64
+    keypoints: int = 0  # spatial-softmax keypoint tokens (backbone.SpatialSoftmax)
     decode: str = "argmax"  # greedy decoding rule, one of DECODE_RULES
     decode_sigma: float = 2.0  # smoothing width in bins, for decode="smoothed"
 
@@ -73,7 +74,7 @@ class DiscretePolicy:
             raise ValueError(f"policy.decode must be one of {list(DECODE_RULES)}, got {self.decode!r}")
         if not self.decode_sigma > 0:
             raise ValueError(f"policy.decode_sigma must be > 0, got {self.decode_sigma}")
-        object.__setattr__(self, "_net", _Net(BackboneConfig(self.size, self.vocab_size, self.n_tokens), self.n_bins))
+        object.__setattr__(self, "_net", _Net(BackboneConfig(self.size, self.vocab_size, self.n_tokens, self.keypoints), self.n_bins))
 
     @property
     def n_tokens(self) -> int:

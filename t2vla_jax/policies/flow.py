@@ -65,13 +65,14 @@ class FlowPolicy:
     noise_level: float = 0.5  # a in sigma_t = a * sqrt(t / (1 - t))
     size: str = "tiny"
     vocab_size: int = 64
+    keypoints: int = 0  # spatial-softmax keypoint tokens (backbone.SpatialSoftmax)
 
     def __post_init__(self):
         if self.denoise_steps < 2:
             raise ValueError(f"policy.denoise_steps must be >= 2 (one step is stochastic), got {self.denoise_steps}")
         if self.noise_level <= 0:
             raise ValueError(f"policy.noise_level must be > 0, got {self.noise_level}")
-        object.__setattr__(self, "_net", _FlowNet(BackboneConfig(self.size, self.vocab_size, self.horizon),
+        object.__setattr__(self, "_net", _FlowNet(BackboneConfig(self.size, self.vocab_size, self.horizon, self.keypoints),
                                                   self.action_dim))
 
     def init(self, rng, obs_spec):
