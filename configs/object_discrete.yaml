@@ -1,9 +1,11 @@
 # T²VLA on the object suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
-# The base comes from: python -m t2vla_jax.calibrate --suites object --out bases
+# The base (80.4%, 64-pixel images, decoded by the mean) comes from:
+#   python -m t2vla_jax.calibrate --suites object --regimes discrete_full --image-size 64 \
+#       --decode mean argmax --max-steps 4000 --eval-every 1000 --out bases
 stage: ttrl
 run_dir: runs/object_discrete
-env: {suite: object}
+env: {suite: object, image_size: 64}
 policy: {kind: discrete, size: small}
 demos: {per_task: 50}
 eval: {inits: 50, every: 10, videos: 4}

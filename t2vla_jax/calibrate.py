@@ -59,7 +59,7 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0):
+                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0, augment_px=2):
     import jax
     import numpy as np
 
@@ -106,7 +106,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             return stop_training(rates, spec["band"], len(curve) // len(evaluators)) or time.time() > deadline
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
-                  log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay)
+                  log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay, augment_px=augment_px)
         if not curve:
             continue
         best = _pick(curve, spec["band"])
@@ -117,7 +117,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
                 "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
                           "speed_range": list(speed_range)},
                 # the cosine schedule's length decides the weights at a given step, so it is recorded too
-                "sft": {"steps": best["steps"], "schedule_steps": max_steps, "batch_size": batch_size, "lr": lr,
+                "sft": {"steps": best["steps"], "schedule_steps": max_steps, "augment_px": augment_px, "batch_size": batch_size, "lr": lr,
                         "ema_decay": ema_decay},
                 "regime": name, "tag": tag,
                 "band": spec["band"]}
@@ -160,6 +160,9 @@ def write_index(out: str) -> dict:
             # bases made before it was recorded say null: see docs/RESULTS.md for their commands
             "schedule_steps": meta.get("sft", {}).get("schedule_steps"),
             "per_task": meta["demos"]["per_task"],
+            "image_size": meta.get("image_size", 32), "keypoints": meta["policy"].get("keypoints", 0),
+            # bases made before the option existed were trained with 2-pixel shifts
+            "augment_px": meta.get("sft", {}).get("augment_px", 2),
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
             "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],
             # bases made before the decoding option existed were evaluated by argmax
@@ -183,6 +186,8 @@ def main(argv=None):
                    help="camera images' side in pixels (the policy sees the scene only through them)")
     p.add_argument("--keypoints", type=int, default=0,
                    help="spatial-softmax keypoint tokens of the image encoder (0: none; policy.keypoints)")
+    p.add_argument("--augment-px", type=int, default=2,
+                   help="SFT's random image shifts of up to this many pixels (0: none; sft.augment_px)")
     p.add_argument("--fewshot", type=int, default=5)
     p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
     p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
@@ -207,6 +212,8 @@ def main(argv=None):
         p.error(f"--image-size must be in 8..256 pixels, got {args.image_size}")
     from t2vla_jax.policies.backbone import MAX_KEYPOINTS
 
+    if not 0 <= args.augment_px <= 16:
+        p.error(f"--augment-px must be in 0..16 pixels, got {args.augment_px}")
     if not 0 <= args.keypoints <= MAX_KEYPOINTS:
         p.error(f"--keypoints must be in 0..{MAX_KEYPOINTS}, got {args.keypoints}")
     os.makedirs(args.out, exist_ok=True)
@@ -231,6 +238,7 @@ def main(argv=None):
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
                                        ema_decay=args.ema_decay, tag=args.tag, decodes=tuple(dict.fromkeys(args.decode)),
                                        image_size=args.image_size, keypoints=args.keypoints,
+                                       augment_px=args.augment_px,
                                        deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")

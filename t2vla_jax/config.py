@@ -62,6 +62,7 @@ class SFTConfig:
     warmup: int = 100
     log_every: int = 100
     ema_decay: float = 0.0  # moving average of the weights, saved instead of the raw weights (0 = off)
+    augment_px: int = 2  # random image shifts of up to this many pixels (0 = off)
     checkpoint: str | None = None  # where the SFT policy goes; default: <run_dir>/sft
 
 
@@ -307,6 +308,7 @@ def validate(cfg: Config) -> Config:
     _float("sft.weight_decay", s.weight_decay, 0)
     _int("sft.warmup", s.warmup, 0)
     _float("sft.ema_decay", s.ema_decay, 0, 0.9999)
+    _int("sft.augment_px", s.augment_px, 0, 16)
     _int("sft.log_every", s.log_every, 1)
 
     v = cfg.eval

@@ -50,15 +50,15 @@ def shift_augment(images, rng, pad: int = 2):
     return jax.vmap(crop)(padded, offs)
 
 
-def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = True, ema_decay: float = 0.0):
+def make_sft_step(policy, optimizer, stats, batch_size: int, augment_px: int = 2, ema_decay: float = 0.0):
     def loss_fn(params, batch):
         return policy.sft_loss(params, batch)
 
     def one(state: SFTState, dev):
         rng, k_batch, k_aug, k_loss = jax.random.split(state.rng, 4)
         batch = demos_lib.sample_batch(dev, stats, k_batch, batch_size, policy.horizon)
-        if augment:
-            batch["obs"]["image"] = shift_augment(batch["obs"]["image"], k_aug)
+        if augment_px:
+            batch["obs"]["image"] = shift_augment(batch["obs"]["image"], k_aug, augment_px)
         batch["rng"] = k_loss
         loss, grads = jax.value_and_grad(loss_fn)(state.params, batch)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
@@ -70,13 +70,16 @@ def make_sft_step(policy, optimizer, stats, batch_size: int, augment: bool = Tru
 
 
 def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_decay: float, warmup: int,
-          log_every: int, seed: int, augment: bool = True, on_log=None, on_params=None, params=None,
+          log_every: int, seed: int, augment_px: int = 2, on_log=None, on_params=None, params=None,
           ema_decay: float = 0.0):
     """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)). With
     ``ema_decay`` > 0 the returned (and ``on_params``') weights are the moving average of the weights.
 
     ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress);
     ``on_params(step, params)`` too, and training stops early if it returns True (calibration).
+    ``augment_px``: random image shifts of up to that many pixels (0: none). A shift moves every object
+    in the image while the proprio (the gripper's true position) stays, so it blurs where an object is
+    relative to the gripper by about as many pixels (docs/RESULTS.md, "The shift augmentation").
     """
     stats = demos_lib.action_stats(data)
     dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length")}
@@ -90,7 +93,9 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     if not 0.0 <= ema_decay < 1.0:
         raise ValueError(f"ema_decay must be in [0, 1) (0 = off), got {ema_decay}")
     state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0), params if ema_decay > 0 else None)
-    one = make_sft_step(policy, optimizer, stats, batch_size, augment, ema_decay)
+    if not isinstance(augment_px, int) or isinstance(augment_px, bool) or augment_px < 0:
+        raise ValueError(f"augment_px must be an integer >= 0 (0 = no shift augmentation), got {augment_px!r}")
+    one = make_sft_step(policy, optimizer, stats, batch_size, augment_px, ema_decay)
 
     @functools.partial(jax.jit, static_argnums=2)
     def block(state, dev, length):

@@ -107,7 +107,7 @@ def run_sft(cfg, data=None):
 
     params, losses = sft.train(policy, data, steps=s.steps, batch_size=s.batch_size, lr=s.lr,
                                weight_decay=s.weight_decay, warmup=s.warmup, log_every=s.log_every,
-                               seed=cfg.seed, on_log=on_log, ema_decay=s.ema_decay)
+                               seed=cfg.seed, on_log=on_log, ema_decay=s.ema_decay, augment_px=s.augment_px)
     bar.close()
     log.close()
     meta = {"policy": cfg.to_dict()["policy"], "action_stats": data["meta"]["action_stats"],
@@ -123,6 +123,28 @@ def run_sft(cfg, data=None):
     return params
 
 
+def check_base_matches(cfg, meta: dict):
+    """Raise ValueError, before any compilation, if the base in ``meta`` (its policy.json) cannot be
+    loaded under ``cfg``: other policy settings that shape the parameters, or another image size."""
+    import dataclasses
+
+    from t2vla_jax.config import PolicyConfig
+
+    # A field a base does not record (one added later, e.g. keypoints) had its default when it was made.
+    have = {**dataclasses.asdict(PolicyConfig()), **meta["policy"]}
+    want = cfg.to_dict()["policy"]
+    diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
+    # Fields that do not change the parameters may differ (the flow noise level used for RL, the
+    # discrete greedy decoding rule used for evaluation).
+    diff = {k: v for k, v in diff.items() if k not in ("noise_level", "decode", "decode_sigma")}
+    if diff:
+        raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
+                         f"(field: (base, config)): {diff}")
+    if "image_size" in meta and meta["image_size"] != cfg.env.image_size:
+        raise ValueError(f"the base policy at {cfg.base_dir!r} sees {meta['image_size']}-pixel images; set "
+                         f"env.image_size: {meta['image_size']} (the config has {cfg.env.image_size})")
+
+
 def load_base(cfg, policy):
     """The base policy's parameters and action statistics from ``cfg.base_dir``, checked against cfg."""
     import jax
@@ -131,14 +153,7 @@ def load_base(cfg, policy):
     from t2vla_jax.actions import ActionStats
 
     meta = checkpoint.load_policy_meta(cfg.base_dir)
-    want = cfg.to_dict()["policy"]
-    diff = {k: (meta["policy"].get(k), v) for k, v in want.items() if meta["policy"].get(k) != v}
-    # Fields that do not change the parameters may differ (the flow noise level used for RL, the
-    # discrete greedy decoding rule used for evaluation).
-    diff = {k: v for k, v in diff.items() if k not in ("noise_level", "decode", "decode_sigma")}
-    if diff:
-        raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
-                         f"(field: (base, config)): {diff}")
+    check_base_matches(cfg, meta)
     like = policy.init(jax.random.PRNGKey(0), _obs_spec(cfg))
     return checkpoint.load_policy(cfg.base_dir, like), ActionStats.from_json(meta["action_stats"]), meta
 

@@ -29,6 +29,20 @@ def test_every_shipped_config_is_valid(path):
         with open(os.path.join(cfg.ttrl.base, "policy.json")) as f:
             meta = json.load(f)
         assert (meta["suite"], meta["policy"]["kind"]) == (cfg.env.suite, cfg.policy.kind)
+        from t2vla_jax.train import check_base_matches
+        check_base_matches(cfg, meta)  # what the trainer checks before loading: settings, image size
+
+
+def test_base_check_names_the_mismatch_and_fills_unrecorded_fields():
+    from t2vla_jax.train import check_base_matches
+
+    cfg = load_config(None, ["policy.size=small"])
+    old = {"policy": {"kind": "discrete", "size": "small", "horizon": 8, "n_bins": 256}, "image_size": 32}
+    check_base_matches(cfg, old)  # fields it does not record (keypoints, ...) had their defaults
+    with pytest.raises(ValueError, match=r"'keypoints': \(0, 4\)"):
+        check_base_matches(load_config(None, ["policy.size=small", "policy.keypoints=4"]), old)
+    with pytest.raises(ValueError, match="set env.image_size: 64"):
+        check_base_matches(cfg, {**old, "image_size": 64})
 
 
 @pytest.mark.parametrize("override, field, allowed", [
@@ -60,6 +74,8 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["sft.ema_decay=1.0"])
     with pytest.raises(ConfigError, match=r"policy.decode must be one of \['argmax', 'smoothed', 'mean'\]"):
         load_config(None, ["policy.decode=mode"])
+    with pytest.raises(ConfigError, match=r"sft.augment_px must be an integer in \[0, 16\]"):
+        load_config(None, ["sft.augment_px=-1"])
     with pytest.raises(ConfigError, match=r"policy.keypoints must be an integer in \[0, 64\]"):
         load_config(None, ["policy.keypoints=65"])
 

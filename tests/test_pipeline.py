@@ -79,7 +79,7 @@ def test_sft_overfits_one_demonstration(data):
     cfg = load_config(None, [])
     policy = make_policy(cfg.policy)
     params, losses = sft.train(policy, one, steps=400, batch_size=32, lr=3e-3, weight_decay=0.0, warmup=10,
-                               log_every=100, seed=0, augment=False)
+                               log_every=100, seed=0, augment_px=0)
     assert losses[-20:].mean() < 0.25 * losses[:5].mean()
     # greedy decoding reproduces the demonstrated chunks (bins) at the demonstration's own observations
     stats = demos.action_stats(one)

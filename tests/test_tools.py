@@ -93,6 +93,9 @@ def test_write_index_reads_every_base_folder(tmp_path):
     # the SFT schedule's length, where the base records it
     assert index["spatial"]["discrete_full"]["schedule_steps"] == 6000
     assert index["object"]["discrete_full"]["schedule_steps"] is None
+    # what the policy sees: 32-pixel images without keypoints unless the base records otherwise
+    assert (index["object"]["discrete_full"]["image_size"], index["object"]["discrete_full"]["keypoints"]) == (32, 0)
+    assert index["object"]["discrete_full"]["augment_px"] == 2  # the shift every base had before the option
 
 
 def test_shipped_bases_index_matches_their_folders(tmp_path):
