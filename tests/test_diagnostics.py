@@ -90,3 +90,12 @@ def test_blurred_view_perturbs_only_what_the_expert_reads():
     # the env's own methods (its step and success check) see the true state
     np.testing.assert_allclose(view.step(None, None), 0.0)
     assert env.calls == ["step"]
+
+
+def test_position_probe_r2_finds_a_linear_signal_and_not_noise():
+    probe = _script("position_probe")
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 8))
+    signal = x[:, :2] @ np.array([[1.0, 0.5], [-0.3, 2.0]])
+    assert np.all(probe.ridge_cv_r2(x, signal, alpha=1e-3) > 0.99)
+    assert np.all(probe.ridge_cv_r2(x, rng.normal(size=(50, 2))) < 0.2)
