@@ -24,6 +24,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
+from scripts._bases import load_base, pick_place_tasks  # noqa: E402
 
 OUTCOMES = ("success", "lifted", "wrong object", "reached", "not reached")
 LIFT_M, REACH_XY_M, REACH_Z_M = 0.03, 0.015, 0.05
@@ -55,13 +56,7 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
-    from envs.env import make_suite, observation_spec
-    from envs.tasks import SKILLS
-    from t2vla_jax import checkpoint
-    from t2vla_jax.actions import ActionStats
-    from t2vla_jax.config import PolicyConfig
     from t2vla_jax.evaluate import n_chunks_for
-    from t2vla_jax.policies import make_policy
     from t2vla_jax.rollout import rollout
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -72,14 +67,10 @@ def main(argv=None):
     if not 1 <= args.inits <= 50:
         p.error(f"--inits must be in 1..50, got {args.inits}")
 
-    meta = checkpoint.load_policy_meta(args.base)
-    policy = make_policy(PolicyConfig(**meta["policy"]))
-    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
-    params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), observation_spec(meta["image_size"])))
-    stats = ActionStats.from_json(meta["action_stats"])
+    meta, policy, env, params, stats = load_base(args.base)
     ta = env._task_arrays
     movable_of = {e: i for i, e in enumerate(j for j, o in enumerate(env.suite.objects) if o.movable)}
-    picks = [t for t in range(env.n_tasks) if int(ta["plan_skill"][t, 0]) == SKILLS.index("pick_place")]
+    picks = pick_place_tasks(env)
     if not picks:
         raise SystemExit(f"suite {meta['suite']!r} has no task that starts with pick_place")
     tasks = jnp.asarray(np.repeat(picks, args.inits), jnp.int32)

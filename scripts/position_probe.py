@@ -18,6 +18,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
+from scripts._bases import load_base, pick_place_tasks  # noqa: E402
 
 
 def ridge_cv_r2(x, y, alpha=1.0, folds=5):
@@ -41,12 +42,6 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
-    from envs.env import make_suite, observation_spec
-    from envs.tasks import SKILLS
-    from t2vla_jax import checkpoint
-    from t2vla_jax.actions import ActionStats
-    from t2vla_jax.config import PolicyConfig
-    from t2vla_jax.policies import make_policy
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True)
@@ -55,13 +50,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not 5 <= args.inits <= 50:
         p.error(f"--inits must be in 5..50 (5-fold cross-validation), got {args.inits}")
-    meta = checkpoint.load_policy_meta(args.base)
-    policy = make_policy(PolicyConfig(**meta["policy"]))
-    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
-    params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), observation_spec(meta["image_size"])))
-    stats = ActionStats.from_json(meta["action_stats"])
+    _, policy, env, params, stats = load_base(args.base)
     ta = env._task_arrays
-    picks = [t for t in range(env.n_tasks) if int(ta["plan_skill"][t, 0]) == SKILLS.index("pick_place")]
+    picks = pick_place_tasks(env)
     tasks = jnp.asarray(np.repeat(picks, args.inits), jnp.int32)
     inits = jnp.asarray(np.tile(np.arange(args.inits), len(picks)), jnp.int32)
 
