@@ -31,9 +31,10 @@ def pinhole_rays(pos, target, fov_deg: float, height: int, width: int) -> np.nda
 
 
 def render(model: mjx.Model, data: mjx.Data, origin, dirs, rgba, height: int, width: int,
-           near: float = 0.3, far: float = 1.3) -> jax.Array:
-    """(H, W, 3) uint8 image; ``origin`` (3,) may depend on ``data`` (a wrist camera)."""
-    dist, geom = jax.vmap(lambda v: mjx.ray(model, data, origin, v))(dirs)
+           near: float = 0.3, far: float = 1.3, bodyexclude=-1) -> jax.Array:
+    """(H, W, 3) uint8 image; ``origin`` (3,) may depend on ``data`` (a wrist camera); the geoms of the
+    bodies in ``bodyexclude`` are invisible (a wrist camera inside the gripper's own body)."""
+    dist, geom = jax.vmap(lambda v: mjx.ray(model, data, origin, v, bodyexclude=bodyexclude))(dirs)
     hit = geom >= 0
     colour = jnp.asarray(rgba)[jnp.maximum(geom, 0), :3]
     shade = 1.0 - 0.55 * jnp.clip((dist - near) / (far - near), 0.0, 1.0)

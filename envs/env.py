@@ -38,10 +38,13 @@ ACTION_SIZE = 7
 WRIST_CAMERA = ([0.0, 0.0, 0.0], [0.0, 0.001, -1.0], 80)  # looking down, relative to the gripper; fov
 
 
-def observation_spec(image_size: int) -> dict:
+def observation_spec(image_size: int, wrist_camera: bool = False) -> dict:
     """{key: (shape, dtype)} of one camera observation, as ``Policy.init`` takes it (no model is built)."""
-    return {"image": ((image_size, image_size, 3), jnp.uint8), "proprio": ((6,), jnp.float32),
+    spec = {"image": ((image_size, image_size, 3), jnp.uint8), "proprio": ((6,), jnp.float32),
             "instruction": ((tokenizer.MAX_TOKENS,), jnp.int32)}
+    if wrist_camera:
+        spec["wrist_image"] = ((image_size, image_size, 3), jnp.uint8)
+    return spec
 
 
 class ManipulationEnv(Env):
@@ -91,6 +94,7 @@ class ManipulationEnv(Env):
         objs = self.suite.objects
         self.entity_names = tuple(o.name for o in objs)
         self._ent_body = np.array([bid(o.name) for o in objs])
+        self._ee_body = int(bid("ee"))
         half, floor, qadr = [], [], []
         for o in objs:
             if o.movable:
@@ -216,14 +220,17 @@ class ManipulationEnv(Env):
         """Ray-cast image; ``size`` overrides the observation resolution (e.g. for videos)."""
         size = size or self.image_size
         if wrist:
+            # Inside the palm, looking down between the fingers: the hand's own body (palm, wrist) is
+            # invisible to it, the fingers are not; depth is shaded over the wrist view's short range.
             (pos, target, fov), cached = WRIST_CAMERA, self._wrist_dirs
             origin = self.ee_pose(data)[0] + jnp.array([0.0, 0.0, 0.06])
+            extra = dict(near=0.0, far=0.35, bodyexclude=self._ee_body)
         else:
             cam = self.suite.camera
             pos, target, fov, cached = cam["pos"], cam["target"], cam["fov"], self._dirs
-            origin = self._cam_pos
+            origin, extra = self._cam_pos, {}
         dirs = cached if size == self.image_size else jnp.asarray(camera.pinhole_rays(pos, target, fov, size, size))
-        return camera.render(self._sys, data, origin, dirs, self._rgba, size, size)
+        return camera.render(self._sys, data, origin, dirs, self._rgba, size, size, **extra)
 
     def observe(self, data: mjx.Data, task_id: jax.Array) -> dict:
         obs = {"proprio": self.proprio(data), "instruction": self._instructions[task_id]}

@@ -14,8 +14,10 @@ def load_base(path: str):
 
     meta = checkpoint.load_policy_meta(path)
     policy = make_policy(PolicyConfig(**meta["policy"]))
-    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
-    params = checkpoint.load_policy(path, policy.init(jax.random.PRNGKey(0), observation_spec(meta["image_size"])))
+    wrist = meta.get("wrist_camera", False)
+    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)
+    spec = observation_spec(meta["image_size"], wrist)
+    params = checkpoint.load_policy(path, policy.init(jax.random.PRNGKey(0), spec))
     return meta, policy, env, params, ActionStats.from_json(meta["action_stats"])
 
 

@@ -4,6 +4,8 @@ For every task that starts with ``pick_place A``, at each of its evaluation init
   pixels    the same regression from the raw image (a control: the position is in the pixels);
   features  ridge regression (5-fold cross-validated R^2) from the backbone's output features
             (the action head's input, mean over query tokens) to A's xy on the table;
+  tokens    the same from all query tokens side by side (a position carried by a few tokens, which
+            the mean would dilute, shows here);
   actions   R^2 of the greedy first chunk's summed xy motion against A's xy, per axis, by least
             squares on A's xy (how much of where the policy first heads is explained by where A is).
 
@@ -60,27 +62,31 @@ def main(argv=None):
     def probe(params):
         state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), tasks.shape[0]), tasks, inits)
         pos = jax.vmap(lambda d: env.entity_state(d)[0])(state.pipeline_state)  # (N, n_ent, 3)
-        feat = _backbone_features(policy, params, state.obs).mean(1)
+        tokens = _backbone_features(policy, params, state.obs)
         chunk = stats.denormalize(policy.greedy(params, state.obs))  # (N, H, 7) env actions
-        return pos, feat, chunk[:, :, :2].sum(1), state.obs["image"]
+        return pos, tokens, chunk[:, :, :2].sum(1), state.obs["image"]
 
-    pos, feat, move, image = (np.asarray(x) for x in probe(params))
+    pos, tokens, move, image = (np.asarray(x) for x in probe(params))
+    feat, tokens = tokens.mean(1), tokens.reshape(len(tokens), -1)
     pixels = image.reshape(len(image), -1).astype(np.float64) / 255.0
     result = {"base": args.base, "inits": args.inits, "tasks": {}}
-    print("| task | pixels -> object xy, R^2 (x, y) (control) | features -> object xy | first chunk's xy motion ~ object xy |")
-    print("| --- | --- | --- | --- |")
+    print("| task | pixels -> object xy, R^2 (x, y) (control) | features -> object xy | tokens -> object xy "
+          "| first chunk's xy motion ~ object xy |")
+    print("| --- | --- | --- | --- | --- |")
     for k, t in enumerate(picks):
         sl = slice(k * args.inits, (k + 1) * args.inits)
         a = int(ta["plan_a"][t, 0])
         y = pos[sl, a, :2]
         r2_feat = ridge_cv_r2(feat[sl].astype(np.float64), y.astype(np.float64))
         r2_pix = ridge_cv_r2(pixels[sl], y.astype(np.float64))
+        r2_tok = ridge_cv_r2(tokens[sl].astype(np.float64), y.astype(np.float64))
         xa = np.c_[y, np.ones(len(y))]
         coef, *_ = np.linalg.lstsq(xa, move[sl], rcond=None)
         r2_act = 1.0 - ((move[sl] - xa @ coef) ** 2).sum(0) / ((move[sl] - move[sl].mean(0)) ** 2).sum(0)
         name = env.suite.tasks[t].name
-        result["tasks"][name] = {"pixels_r2": r2_pix.round(3).tolist(), "features_r2": r2_feat.round(3).tolist(), "actions_r2": r2_act.round(3).tolist()}
-        print(f"| {name} | {r2_pix[0]:.2f}, {r2_pix[1]:.2f} | {r2_feat[0]:.2f}, {r2_feat[1]:.2f} | {r2_act[0]:.2f}, {r2_act[1]:.2f} |")
+        result["tasks"][name] = {"pixels_r2": r2_pix.round(3).tolist(), "features_r2": r2_feat.round(3).tolist(),
+                                 "tokens_r2": r2_tok.round(3).tolist(), "actions_r2": r2_act.round(3).tolist()}
+        print(f"| {name} | {r2_pix[0]:.2f}, {r2_pix[1]:.2f} | {r2_feat[0]:.2f}, {r2_feat[1]:.2f} | {r2_tok[0]:.2f}, {r2_tok[1]:.2f} | {r2_act[0]:.2f}, {r2_act[1]:.2f} |")
     if args.json:
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         with open(args.json, "w") as f:

@@ -53,8 +53,9 @@ def main(argv=None):
     policy = make_policy(pcfg)
     # one policy per greedy rule, built (and a bad rule refused) before any compilation
     decodes = [(rule, make_policy(_with_decode(pcfg, rule))) for rule in args.decodes or []] or [(None, policy)]
-    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"])
-    spec = observation_spec(meta["image_size"])
+    wrist = meta.get("wrist_camera", False)
+    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)
+    spec = observation_spec(meta["image_size"], wrist)
     for k in args.execute:  # refused before any compilation
         try:
             check_execute(k, policy.horizon)

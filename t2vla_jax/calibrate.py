@@ -59,7 +59,7 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0, augment_px=2):
+                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0, augment_px=2, object_aux=0.0, wrist_camera=False):
     import jax
     import numpy as np
 
@@ -68,7 +68,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
     from t2vla_jax.config import PolicyConfig
     from t2vla_jax.policies import make_policy
 
-    env, _ = make_suite(suite, tasks=tasks, image_size=image_size)
+    env, _ = make_suite(suite, tasks=tasks, image_size=image_size, wrist_camera=wrist_camera)
     t0 = time.time()
     full = demos.generate(env, full_demos, seed, speed_range=speed_range)
     log(f"{suite}: {full['meta']['episodes']} demos in {time.time() - t0:.0f} s")
@@ -83,7 +83,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE). Every rule
         # asked for is evaluated on the same checkpoints (SFT does not depend on it), one evaluator each.
         rules = list(decodes) if spec["kind"] == "discrete" else [None]
-        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, keypoints=keypoints, **({"decode": r} if r else {})) for r in rules}
+        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, keypoints=keypoints, object_aux=object_aux, **({"decode": r} if r else {})) for r in rules}
         policies = {r: make_policy(c) for r, c in pcfgs.items()}
         policy = policies[rules[0]]
         stats = demos.action_stats(data)
@@ -114,6 +114,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         rule = best.get("decode")
         meta = {"policy": vars(pcfgs[rule]), "action_stats": stats.to_json(), "suite": suite,
                 "tasks": list(env.suite.task_names), "image_size": env.image_size,
+                "wrist_camera": env.wrist_camera,
                 "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
                           "speed_range": list(speed_range)},
                 # the cosine schedule's length decides the weights at a given step, so it is recorded too
@@ -161,6 +162,7 @@ def write_index(out: str) -> dict:
             "schedule_steps": meta.get("sft", {}).get("schedule_steps"),
             "per_task": meta["demos"]["per_task"],
             "image_size": meta.get("image_size", 32), "keypoints": meta["policy"].get("keypoints", 0),
+            "object_aux": meta["policy"].get("object_aux", 0.0), "wrist_camera": meta.get("wrist_camera", False),
             # bases made before the option existed were trained with 2-pixel shifts
             "augment_px": meta.get("sft", {}).get("augment_px", 2),
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
@@ -188,6 +190,11 @@ def main(argv=None):
                    help="spatial-softmax keypoint tokens of the image encoder (0: none; policy.keypoints)")
     p.add_argument("--augment-px", type=int, default=2,
                    help="SFT's random image shifts of up to this many pixels (0: none; sft.augment_px)")
+    p.add_argument("--object-aux", type=float, default=0.0,
+                   help="weight of the auxiliary SFT loss predicting the plan step's object positions from the "
+                        "backbone's features (0: off; policy.object_aux)")
+    p.add_argument("--wrist-camera", action="store_true",
+                   help="the policy also sees the gripper's downward camera (env.wrist_camera)")
     p.add_argument("--fewshot", type=int, default=5)
     p.add_argument("--full-demos", type=int, default=50, help="demonstrations per task of the full set")
     p.add_argument("--tasks", nargs="+", default=None, help="a subset of tasks (smoke tests)")
@@ -214,6 +221,8 @@ def main(argv=None):
 
     if not 0 <= args.augment_px <= 16:
         p.error(f"--augment-px must be in 0..16 pixels, got {args.augment_px}")
+    if not args.object_aux >= 0:
+        p.error(f"--object-aux must be >= 0 (0: off), got {args.object_aux}")
     if not 0 <= args.keypoints <= MAX_KEYPOINTS:
         p.error(f"--keypoints must be in 0..{MAX_KEYPOINTS}, got {args.keypoints}")
     os.makedirs(args.out, exist_ok=True)
@@ -238,7 +247,8 @@ def main(argv=None):
                                        batch_size=args.batch_size, lr=args.lr, inits=args.inits,
                                        ema_decay=args.ema_decay, tag=args.tag, decodes=tuple(dict.fromkeys(args.decode)),
                                        image_size=args.image_size, keypoints=args.keypoints,
-                                       augment_px=args.augment_px,
+                                       augment_px=args.augment_px, object_aux=args.object_aux,
+                                       wrist_camera=args.wrist_camera,
                                        deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")

@@ -25,6 +25,7 @@ class EnvConfig:
     suite: str = "goal"
     tasks: list | None = None  # subset of the suite's task names (null: all ten)
     image_size: int = 32
+    wrist_camera: bool = False  # a second, downward image from the gripper (obs["wrist_image"])
     max_steps: int | None = None  # cap on every task's horizon (short CPU runs); null: the task's horizon
 
 
@@ -41,6 +42,9 @@ class PolicyConfig:
     denoise_steps: int = 5  # flow only
     noise_level: float = 0.5  # flow only: a in sigma_t = a * sqrt(t / (1 - t))
     keypoints: int = 0  # spatial-softmax keypoint tokens of the image encoder (0: patch tokens only)
+    # SFT: weight of an auxiliary loss that predicts the plan step's object positions from the backbone's
+    # features (0: off, no extra head; > 0 needs demos that record `objects`)
+    object_aux: float = 0.0
 
 
 @dataclasses.dataclass
@@ -279,6 +283,7 @@ def validate(cfg: Config) -> Config:
         for t in e.tasks:
             _choice("env.tasks[]", t, names)
     _int("env.image_size", e.image_size, 8, 256)
+    _bool("env.wrist_camera", e.wrist_camera)
     if e.max_steps is not None:
         _int("env.max_steps", e.max_steps, 1)
 
@@ -293,6 +298,7 @@ def validate(cfg: Config) -> Config:
     _int("policy.denoise_steps", p.denoise_steps, 2, 64)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
     _int("policy.keypoints", p.keypoints, 0, MAX_KEYPOINTS)
+    _float("policy.object_aux", p.object_aux, 0)
 
     d = cfg.demos
     _int("demos.per_task", d.per_task, 1, 1000)

@@ -4,9 +4,15 @@ for SFT.
 Format (``demos.npz``, NumPy's uncompressed archive, plus the same metadata beside it as ``demos.json``):
 
     image        (N, T, S, S, 3) uint8    agent-view image *before* each step's action
+    wrist_image  (N, T, S, S, 3) uint8    the wrist camera's image, when the env has one (meta
+                                          ``wrist_camera``)
     proprio      (N, T, 6)       float32  proprio before each step
     instruction  (N, 20)         int32    word ids of the task's instruction
     action       (N, T, 7)       float32  the expert's environment action (un-normalised)
+    objects      (N, T, 2, 3)    float32  world xyz, before each step, of the two objects the expert's
+                                          current plan step acts on (A, then B; A again for one-object
+                                          skills): the target of ``policy.object_aux`` (absent from
+                                          datasets made before it existed)
     length       (N,)            int32    valid steps: until the expert finished, plus ``hold_steps``
     task_id      (N,)            int32    index into ``meta.tasks``
     success      (N,)            bool     the task's success predicate at the last valid step
@@ -40,7 +46,7 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
     k_reset, k_exp, k_loop = jax.random.split(rng, 3)
     state = env.reset_to(k_reset, task_id, -1)
     es = init_expert(k_exp, speed_range)
-    n_plan = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
+    n_plan = n_plan_steps(env, task_id)
 
     def body(carry, key):
         state, es = carry
@@ -48,11 +54,28 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
         action, es_next = expert_action(env, state, es, key)
         nxt = env.step(state, action, observe=True)
         out = {"image": obs["image"], "proprio": obs["proprio"], "action": action,
+               **({"wrist_image": obs["wrist_image"]} if "wrist_image" in obs else {}),
+               "objects": _plan_objects(env, state, es, task_id),
                "active": es.step_idx < n_plan, "success": nxt.info["success"]}
         return (nxt, es_next), out
 
     _, traj = jax.lax.scan(body, (state, es), jax.random.split(k_loop, n_steps))
     return traj
+
+
+def _plan_objects(env: ManipulationEnv, state, es, task_id):
+    """(2, 3) world positions of the current plan step's objects A and B (A twice when the skill has no
+    B); after the plan's last step, those of the last step."""
+    t = env._task_arrays
+    s = jnp.clip(jnp.minimum(es.step_idx, n_plan_steps(env, task_id) - 1), 0, t["plan_a"].shape[1] - 1)
+    a = t["plan_a"][task_id, s]
+    b = jnp.where(t["plan_b"][task_id, s] >= 0, t["plan_b"][task_id, s], a)
+    pos = env.entity_state(state.pipeline_state)[0]
+    return jnp.stack([pos[a], pos[b]]).astype(jnp.float32)
+
+
+def n_plan_steps(env: ManipulationEnv, task_id):
+    return jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
 
 
 _RUNNERS: dict = {}
@@ -110,9 +133,11 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
         raise RuntimeError("the expert produced no successful demonstration")
     data = {
         "image": np.stack([e["image"] for _, e in eps]).astype(np.uint8),
+        **({"wrist_image": np.stack([e["wrist_image"] for _, e in eps]).astype(np.uint8)} if env.wrist_camera else {}),
         "proprio": np.stack([e["proprio"] for _, e in eps]).astype(np.float32),
         "instruction": np.asarray(env._instructions)[[t for t, _ in eps]].astype(np.int32),
         "action": np.stack([e["action"] for _, e in eps]).astype(np.float32),
+        "objects": np.stack([e["objects"] for _, e in eps]).astype(np.float32),
         "length": np.asarray([e["length"] for _, e in eps], np.int32),
         "task_id": np.asarray([t for t, _ in eps], np.int32),
         "success": np.asarray([e["ok"] for _, e in eps], bool),
@@ -121,7 +146,7 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
     stats = ActionStats.from_actions(data["action"][valid])
     data["meta"] = {
         "format": FORMAT, "suite": env.suite.name, "tasks": list(env.suite.task_names), "seed": seed,
-        "per_task": per_task, "image_size": env.image_size, "hold_steps": hold_steps, "n_steps": n_steps,
+        "per_task": per_task, "image_size": env.image_size, "wrist_camera": env.wrist_camera, "hold_steps": hold_steps, "n_steps": n_steps,
         "speed_range": [float(x) for x in speed_range],
         "episodes": len(eps), "attempts": attempts, "missing": short, "action_stats": stats.to_json(),
         "mean_length": float(data["length"].mean()), "generation_s": round(time.time() - t0, 2),
@@ -167,9 +192,21 @@ def action_stats(data: dict) -> ActionStats:
     return ActionStats.from_json(data["meta"]["action_stats"])
 
 
-def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: int) -> dict:
+def object_norm(data: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate mean and std (6,) of ``objects`` over the valid steps (std floored at 1 cm), which
+    standardise the auxiliary target so its loss weight means the same in every suite."""
+    if "objects" not in data:
+        raise ValueError("policy.object_aux > 0 needs object positions, which this demonstration dataset "
+                         "does not record (made before they were); regenerate it with the 'demos' stage")
+    valid = np.arange(data["objects"].shape[1])[None] < data["length"][:, None]
+    flat = data["objects"][valid].reshape(-1, 6)
+    return flat.mean(0).astype(np.float32), np.maximum(flat.std(0), 0.01).astype(np.float32)
+
+
+def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: int, objects_norm=None) -> dict:
     """A jittable SFT batch: uniform valid (episode, step) pairs; the observation at that step and the
-    normalised action chunk that follows (past the episode's end, the last action is repeated)."""
+    normalised action chunk that follows (past the episode's end, the last action is repeated). With
+    ``objects_norm`` (mean, std), also the standardised positions (B, 6) of the plan step's objects."""
     k_e, k_t = jax.random.split(rng)
     n = dev["length"].shape[0]
     e = jax.random.randint(k_e, (batch_size,), 0, n)
@@ -178,7 +215,12 @@ def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: i
     idx = jnp.minimum(t[:, None] + jnp.arange(horizon)[None], length[:, None] - 1)
     actions = dev["action"][e[:, None], idx]  # (B, H, A)
     obs = {"image": dev["image"][e, t], "proprio": dev["proprio"][e, t], "instruction": dev["instruction"][e]}
-    return {"obs": obs, "actions": stats.normalize(actions)}
+    if "wrist_image" in dev:
+        obs["wrist_image"] = dev["wrist_image"][e, t]
+    batch = {"obs": obs, "actions": stats.normalize(actions)}
+    if objects_norm is not None:
+        batch["objects"] = (dev["objects"][e, t].reshape(batch_size, 6) - objects_norm[0]) / objects_norm[1]
+    return batch
 
 
-__all__ = ["generate", "save", "load", "subset", "action_stats", "sample_batch", "FORMAT"]
+__all__ = ["generate", "save", "load", "subset", "action_stats", "object_norm", "sample_batch", "FORMAT"]

@@ -50,13 +50,14 @@ def shift_augment(images, rng, pad: int = 2):
     return jax.vmap(crop)(padded, offs)
 
 
-def make_sft_step(policy, optimizer, stats, batch_size: int, augment_px: int = 2, ema_decay: float = 0.0):
+def make_sft_step(policy, optimizer, stats, batch_size: int, augment_px: int = 2, ema_decay: float = 0.0,
+                  objects_norm=None):
     def loss_fn(params, batch):
         return policy.sft_loss(params, batch)
 
     def one(state: SFTState, dev):
         rng, k_batch, k_aug, k_loss = jax.random.split(state.rng, 4)
-        batch = demos_lib.sample_batch(dev, stats, k_batch, batch_size, policy.horizon)
+        batch = demos_lib.sample_batch(dev, stats, k_batch, batch_size, policy.horizon, objects_norm)
         if augment_px:
             batch["obs"]["image"] = shift_augment(batch["obs"]["image"], k_aug, augment_px)
         batch["rng"] = k_loss
@@ -82,11 +83,17 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     relative to the gripper by about as many pixels (docs/RESULTS.md, "The shift augmentation").
     """
     stats = demos_lib.action_stats(data)
-    dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length")}
+    # The auxiliary object-position loss (policy.object_aux > 0) needs the dataset's object positions.
+    objects_norm = demos_lib.object_norm(data) if getattr(policy, "object_aux", 0.0) > 0 else None
+    keys = ("image", "proprio", "instruction", "action", "length") + (("objects",) if objects_norm is not None else ())
+    keys += ("wrist_image",) if "wrist_image" in data else ()
+    dev = {k: jnp.asarray(data[k]) for k in keys}
     rng = jax.random.PRNGKey(seed)
     k_init, k_train = jax.random.split(rng)
     obs_spec = {"image": (data["image"].shape[2:], jnp.uint8), "proprio": ((data["proprio"].shape[-1],), jnp.float32),
                 "instruction": ((data["instruction"].shape[-1],), jnp.int32)}
+    if "wrist_image" in data:  # the shift augmentation leaves it: it moves with the gripper
+        obs_spec["wrist_image"] = (data["wrist_image"].shape[2:], jnp.uint8)
     if params is None:
         params = policy.init(k_init, obs_spec)
     optimizer = make_optimizer(lr, weight_decay, warmup, steps)
@@ -95,7 +102,7 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0), params if ema_decay > 0 else None)
     if not isinstance(augment_px, int) or isinstance(augment_px, bool) or augment_px < 0:
         raise ValueError(f"augment_px must be an integer >= 0 (0 = no shift augmentation), got {augment_px!r}")
-    one = make_sft_step(policy, optimizer, stats, batch_size, augment_px, ema_decay)
+    one = make_sft_step(policy, optimizer, stats, batch_size, augment_px, ema_decay, objects_norm)
 
     @functools.partial(jax.jit, static_argnums=2)
     def block(state, dev, length):

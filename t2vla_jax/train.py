@@ -37,14 +37,15 @@ def _say(msg: str) -> None:
 def _env(cfg):
     from envs.env import make_suite
 
-    env, _ = make_suite(cfg.env.suite, image_size=cfg.env.image_size, tasks=cfg.env.tasks)
+    env, _ = make_suite(cfg.env.suite, image_size=cfg.env.image_size, tasks=cfg.env.tasks,
+                        wrist_camera=cfg.env.wrist_camera)
     return env
 
 
 def _obs_spec(cfg):
     from envs.env import observation_spec
 
-    return observation_spec(cfg.env.image_size)
+    return observation_spec(cfg.env.image_size, cfg.env.wrist_camera)
 
 
 def _progress(cfg, total, desc):
@@ -65,6 +66,9 @@ def run_demos(cfg, env=None) -> dict:
     if os.path.exists(path):
         data = demos.load(path)
         same = all(data["meta"].get(k) == v for k, v in meta_want.items() if k != "per_task")
+        # datasets made before these were recorded have no wrist view and no object positions
+        same = same and data["meta"].get("wrist_camera", False) == cfg.env.wrist_camera
+        same = same and ("objects" in data or cfg.policy.object_aux == 0)
         steps_ok = cfg.env.max_steps is None or data["meta"]["n_steps"] <= cfg.env.max_steps
         if same and steps_ok and data["meta"]["per_task"] >= cfg.demos.per_task:
             if data["meta"]["per_task"] > cfg.demos.per_task:
@@ -112,7 +116,7 @@ def run_sft(cfg, data=None):
     log.close()
     meta = {"policy": cfg.to_dict()["policy"], "action_stats": data["meta"]["action_stats"],
             "suite": data["meta"]["suite"], "tasks": data["meta"]["tasks"], "image_size": cfg.env.image_size,
-            "demos": {k: data["meta"][k] for k in ("per_task", "seed", "episodes")}, "sft": cfg.to_dict()["sft"],
+            "wrist_camera": cfg.env.wrist_camera, "demos": {k: data["meta"][k] for k in ("per_task", "seed", "episodes")}, "sft": cfg.to_dict()["sft"],
             "final_loss": float(np.mean(losses[-max(1, len(losses) // 20):])) if len(losses) else None}
     checkpoint.save_policy(cfg.sft_dir, params, meta)
     os.makedirs(os.path.join(cfg.run_dir, "plots"), exist_ok=True)
@@ -143,6 +147,9 @@ def check_base_matches(cfg, meta: dict):
     if "image_size" in meta and meta["image_size"] != cfg.env.image_size:
         raise ValueError(f"the base policy at {cfg.base_dir!r} sees {meta['image_size']}-pixel images; set "
                          f"env.image_size: {meta['image_size']} (the config has {cfg.env.image_size})")
+    if meta.get("wrist_camera", False) != cfg.env.wrist_camera:
+        raise ValueError(f"the base policy at {cfg.base_dir!r} was trained {'with' if meta.get('wrist_camera') else 'without'} "
+                         f"the wrist camera; set env.wrist_camera: {str(bool(meta.get('wrist_camera'))).lower()}")
 
 
 def load_base(cfg, policy):

@@ -12,9 +12,10 @@ def make_policy(cfg, vocab_size: int | None = None):
     vocab = vocab_size or max(64, len(tokenizer.vocabulary()))
     if cfg.kind == "discrete":
         return DiscretePolicy(horizon=cfg.horizon, action_dim=7, n_bins=cfg.n_bins, size=cfg.size, vocab_size=vocab,
-                              keypoints=cfg.keypoints, decode=cfg.decode or "argmax", decode_sigma=cfg.decode_sigma)
+                              keypoints=cfg.keypoints, decode=cfg.decode or "argmax", decode_sigma=cfg.decode_sigma,
+                              object_aux=cfg.object_aux)
     if cfg.kind == "flow":
         return FlowPolicy(horizon=cfg.horizon, action_dim=7, denoise_steps=cfg.denoise_steps,
                           noise_level=cfg.noise_level, size=cfg.size, vocab_size=vocab,
-                          keypoints=cfg.keypoints)
+                          keypoints=cfg.keypoints, object_aux=cfg.object_aux)
     raise ValueError(f"policy.kind must be one of ['discrete', 'flow'], got {cfg.kind!r}")

@@ -1,5 +1,7 @@
 """The shared VLA backbone: image, instruction and proprio encoders fused by a transformer whose
-learned query tokens become the action head's features (one per action token or per chunk)."""
+learned query tokens become the action head's features (one per action token or per chunk). When the
+observation carries a ``wrist_image`` (``env.wrist_camera``), a second conv stack of the same shape
+encodes it into tokens of its own beside the agent view's, as OpenVLA-OFT and pi0 do on LIBERO."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ SIZES = {
 
 
 MAX_KEYPOINTS = 64
+OBJECT_DIMS = 6  # xyz of the current plan step's two objects (demos.py, ``objects``)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +74,29 @@ class SpatialSoftmax(nn.Module):
         return jnp.einsum("bpk,pc->bkc", p, grid)
 
 
+def encode_image(image, channels, width):
+    """Stride-2 convolutions, then one token per cell of the last map: (tokens (B, n, width), the
+    first, half-resolution feature map (where keypoints are found)). Called inside a compact module,
+    its layers are that module's (the agent view's stay where every shipped base has them)."""
+    img = image.astype(jnp.float32) / 255.0 - 0.5
+    for i, c in enumerate(channels):
+        img = nn.gelu(nn.Conv(c, (3, 3), strides=2)(img))
+        if i == 0:
+            half_res = img
+    return nn.Dense(width)(img.reshape(img.shape[0], -1, img.shape[-1])), half_res
+
+
+class ImageEncoder(nn.Module):
+    """``encode_image`` in a scope of its own (the wrist view's weights)."""
+
+    channels: tuple
+    width: int
+
+    @nn.compact
+    def __call__(self, image):
+        return encode_image(image, self.channels, self.width)
+
+
 class Backbone(nn.Module):
     cfg: BackboneConfig
 
@@ -78,13 +104,12 @@ class Backbone(nn.Module):
     def __call__(self, obs: dict) -> jnp.ndarray:
         d = self.cfg.dims
         w = d["width"]
-        img = obs["image"].astype(jnp.float32) / 255.0 - 0.5
-        for i, c in enumerate(d["channels"]):
-            img = nn.gelu(nn.Conv(c, (3, 3), strides=2)(img))
-            if i == 0:
-                half_res = img  # the finest feature map: where keypoints are found
-        img_tok = nn.Dense(w)(img.reshape(img.shape[0], -1, img.shape[-1]))
+        img_tok, half_res = encode_image(obs["image"], d["channels"], w)
         img_tok = img_tok + self.param("img_pos", nn.initializers.normal(0.02), img_tok.shape[1:])
+        if "wrist_image" in obs:
+            wrist_tok, _ = ImageEncoder(d["channels"], w, name="wrist_encoder")(obs["wrist_image"])
+            wrist_tok = wrist_tok + self.param("wrist_pos", nn.initializers.normal(0.02), wrist_tok.shape[1:])
+            img_tok = jnp.concatenate([img_tok, wrist_tok], axis=1)
         if self.cfg.keypoints:
             feat = nn.gelu(nn.Conv(d["channels"][min(1, len(d["channels"]) - 1)], (3, 3))(half_res))
             kp = SpatialSoftmax(self.cfg.keypoints)(feat)  # (B, K, 2)
@@ -95,7 +120,7 @@ class Backbone(nn.Module):
         lang = lang + self.param("lang_pos", nn.initializers.normal(0.02), (instr.shape[-1], w))
         prop = nn.Dense(w)(nn.gelu(nn.Dense(w)(obs["proprio"])))[:, None]
         queries = jnp.broadcast_to(self.param("queries", nn.initializers.normal(0.02), (self.cfg.n_queries, w)),
-                                   (img.shape[0], self.cfg.n_queries, w))
+                                   (img_tok.shape[0], self.cfg.n_queries, w))
         x = jnp.concatenate([img_tok, lang, prop, queries], axis=1)
         # Padding words (id 0) are never attended to.
         valid = jnp.concatenate([jnp.ones(img_tok.shape[:2], bool), instr != 0,
@@ -104,3 +129,19 @@ class Backbone(nn.Module):
         for _ in range(d["layers"]):
             x = Block(w, d["heads"])(x, mask)
         return nn.LayerNorm()(x[:, -self.cfg.n_queries:])
+
+
+class ObjectHead(nn.Module):
+    """Predicts the standardised positions of the plan step's objects (OBJECT_DIMS) from the mean of the
+    backbone's query tokens. Trained only as an auxiliary SFT loss (``policy.object_aux``): behaviour
+    cloning alone learns to discard where the object is (docs/RESULTS.md, "Position probe"), and this
+    loss makes the features the action head reads carry it."""
+
+    @nn.compact
+    def __call__(self, feat):  # (B, n_queries, width) -> (B, OBJECT_DIMS)
+        return nn.Dense(OBJECT_DIMS)(nn.gelu(nn.Dense(feat.shape[-1])(feat.mean(1))))
+
+
+def object_aux_loss(pred, target):
+    """Mean squared error of the standardised positions (the auxiliary term of ``sft_loss``)."""
+    return jnp.mean(jnp.square(pred - target))

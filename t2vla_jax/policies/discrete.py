@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import flax.linen as nn
 
-from t2vla_jax.policies.backbone import Backbone, BackboneConfig
+from t2vla_jax.policies.backbone import Backbone, BackboneConfig, ObjectHead, object_aux_loss
 from t2vla_jax.policies.base import SampleAux, dummy_obs
 
 
@@ -50,10 +50,14 @@ def actions_to_tokens(actions: jax.Array, n_bins: int) -> jax.Array:
 class _Net(nn.Module):
     cfg: BackboneConfig
     n_bins: int
+    object_head: bool = False
 
     @nn.compact
     def __call__(self, obs):
-        return nn.Dense(self.n_bins)(Backbone(self.cfg)(obs))  # (B, H * A, n_bins)
+        """(logits (B, H * A, n_bins), predicted object positions (B, OBJECT_DIMS) or None)."""
+        feat = Backbone(self.cfg)(obs)
+        objects = ObjectHead(name="object_head")(feat) if self.object_head else None
+        return nn.Dense(self.n_bins)(feat), objects
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +70,7 @@ class DiscretePolicy:
     keypoints: int = 0  # spatial-softmax keypoint tokens (backbone.SpatialSoftmax)
     decode: str = "argmax"  # greedy decoding rule, one of DECODE_RULES
     decode_sigma: float = 2.0  # smoothing width in bins, for decode="smoothed"
+    object_aux: float = 0.0  # weight of the auxiliary object-position loss in sft_loss (0: no head)
 
     def __post_init__(self):
         if self.n_bins < 2 or self.horizon < 1 or self.action_dim < 1:
@@ -74,7 +79,10 @@ class DiscretePolicy:
             raise ValueError(f"policy.decode must be one of {list(DECODE_RULES)}, got {self.decode!r}")
         if not self.decode_sigma > 0:
             raise ValueError(f"policy.decode_sigma must be > 0, got {self.decode_sigma}")
-        object.__setattr__(self, "_net", _Net(BackboneConfig(self.size, self.vocab_size, self.n_tokens, self.keypoints), self.n_bins))
+        if not self.object_aux >= 0:
+            raise ValueError(f"policy.object_aux must be >= 0 (0: off), got {self.object_aux}")
+        object.__setattr__(self, "_net", _Net(BackboneConfig(self.size, self.vocab_size, self.n_tokens, self.keypoints),
+                                              self.n_bins, self.object_aux > 0))
 
     @property
     def n_tokens(self) -> int:
@@ -84,7 +92,7 @@ class DiscretePolicy:
         return self._net.init(rng, dummy_obs(obs_spec))
 
     def logits(self, params, obs):
-        return self._net.apply(params, obs)
+        return self._net.apply(params, obs)[0]
 
     def _tempered_logp(self, params, obs, temperature):
         t = jnp.asarray(temperature, jnp.float32).reshape(-1, 1, 1)
@@ -134,7 +142,12 @@ class DiscretePolicy:
         return jnp.exp(-0.5 * ((idx[:, None] - idx[None, :]) / self.decode_sigma) ** 2)
 
     def sft_loss(self, params, batch):
-        """Cross-entropy over bins of the demonstrated chunk ``batch['actions']`` (B, H, A) in [-1, 1]."""
+        """Cross-entropy over bins of the demonstrated chunk ``batch['actions']`` (B, H, A) in [-1, 1]; with
+        ``object_aux`` > 0, plus that weight times the object-position error (needs ``batch['objects']``)."""
         target = actions_to_tokens(batch["actions"].reshape(batch["actions"].shape[0], -1), self.n_bins)
-        logp_all = jax.nn.log_softmax(self.logits(params, batch["obs"]), axis=-1)
-        return -jnp.mean(jnp.take_along_axis(logp_all, target[..., None], axis=-1))
+        logits, objects = self._net.apply(params, batch["obs"])
+        logp_all = jax.nn.log_softmax(logits, axis=-1)
+        loss = -jnp.mean(jnp.take_along_axis(logp_all, target[..., None], axis=-1))
+        if self.object_aux > 0:
+            loss = loss + self.object_aux * object_aux_loss(objects, batch["objects"])
+        return loss

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from t2vla_jax.confidence import gaussian_chunk_loglik
-from t2vla_jax.policies.backbone import Backbone, BackboneConfig
+from t2vla_jax.policies.backbone import Backbone, BackboneConfig, ObjectHead, object_aux_loss
 from t2vla_jax.policies.base import SampleAux, dummy_obs
 
 
@@ -35,12 +35,15 @@ def _time_embedding(t, dim: int = 16):
 class _FlowNet(nn.Module):
     cfg: BackboneConfig
     action_dim: int
+    object_head: bool = False
 
     def setup(self):
         self.backbone = Backbone(self.cfg)
         w = self.cfg.dims["width"]
         self.hidden = [nn.Dense(w), nn.Dense(w)]
         self.out = nn.Dense(self.action_dim)
+        if self.object_head:
+            self.objects = ObjectHead()
 
     def encode(self, obs):
         return self.backbone(obs)  # (B, H, W)
@@ -54,7 +57,9 @@ class _FlowNet(nn.Module):
         return self.out(h)
 
     def __call__(self, obs, x, t):
-        return self.velocity(self.encode(obs), x, t)
+        """(velocity (B, H, A), predicted object positions (B, OBJECT_DIMS) or None)."""
+        feat = self.encode(obs)
+        return self.velocity(feat, x, t), (self.objects(feat) if self.object_head else None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,14 +71,17 @@ class FlowPolicy:
     size: str = "tiny"
     vocab_size: int = 64
     keypoints: int = 0  # spatial-softmax keypoint tokens (backbone.SpatialSoftmax)
+    object_aux: float = 0.0  # weight of the auxiliary object-position loss in sft_loss (0: no head)
 
     def __post_init__(self):
+        if not self.object_aux >= 0:
+            raise ValueError(f"policy.object_aux must be >= 0 (0: off), got {self.object_aux}")
         if self.denoise_steps < 2:
             raise ValueError(f"policy.denoise_steps must be >= 2 (one step is stochastic), got {self.denoise_steps}")
         if self.noise_level <= 0:
             raise ValueError(f"policy.noise_level must be > 0, got {self.noise_level}")
         object.__setattr__(self, "_net", _FlowNet(BackboneConfig(self.size, self.vocab_size, self.horizon, self.keypoints),
-                                                  self.action_dim))
+                                                  self.action_dim, self.object_aux > 0))
 
     def init(self, rng, obs_spec):
         obs = dummy_obs(obs_spec)
@@ -153,11 +161,15 @@ class FlowPolicy:
         return self._denoise(params, feat, x1)[0]
 
     def sft_loss(self, params, batch):
-        """Flow-matching loss on demonstrated chunks ``batch['actions']`` (B, H, A); needs ``batch['rng']``."""
+        """Flow-matching loss on demonstrated chunks ``batch['actions']`` (B, H, A); needs ``batch['rng']``;
+        with ``object_aux`` > 0, plus that weight times the object-position error (``batch['objects']``)."""
         a = batch["actions"]
         k_t, k_e = jax.random.split(batch["rng"])
         t = jax.random.uniform(k_t, a.shape[:1])
         eps = jax.random.normal(k_e, a.shape)
         x_t = (1.0 - t[:, None, None]) * a + t[:, None, None] * eps
-        v = self._net.apply(params, batch["obs"], x_t, t)
-        return jnp.mean(jnp.square(v - (eps - a)))
+        v, objects = self._net.apply(params, batch["obs"], x_t, t)
+        loss = jnp.mean(jnp.square(v - (eps - a)))
+        if self.object_aux > 0:
+            loss = loss + self.object_aux * object_aux_loss(objects, batch["objects"])
+        return loss
