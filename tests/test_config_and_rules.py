@@ -43,6 +43,10 @@ def test_base_check_names_the_mismatch_and_fills_unrecorded_fields():
         check_base_matches(load_config(None, ["policy.size=small", "policy.keypoints=4"]), old)
     with pytest.raises(ValueError, match="set env.image_size: 64"):
         check_base_matches(cfg, {**old, "image_size": 64})
+    with pytest.raises(ValueError, match="with the wrist camera; set env.wrist_camera: true"):
+        check_base_matches(cfg, {**old, "wrist_camera": True})
+    with pytest.raises(ValueError, match=r"'object_aux': \(1.0, 0.0\)"):
+        check_base_matches(cfg, {**old, "policy": {**old["policy"], "object_aux": 1.0}})
 
 
 @pytest.mark.parametrize("override, field, allowed", [
@@ -78,6 +82,10 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["sft.augment_px=-1"])
     with pytest.raises(ConfigError, match=r"policy.keypoints must be an integer in \[0, 64\]"):
         load_config(None, ["policy.keypoints=65"])
+    with pytest.raises(ConfigError, match=r"policy.object_aux must be a number >= 0"):
+        load_config(None, ["policy.object_aux=-1"])
+    with pytest.raises(ConfigError, match=r"env.wrist_camera must be true or false"):
+        load_config(None, ["env.wrist_camera=2"])
 
 
 def test_override_parsing():

@@ -66,6 +66,9 @@ def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
     data0 = jax.tree_util.tree_map(lambda x: x[0], s.pipeline_state)
     wrist = jax.jit(lambda d: env.render(d, size=12, wrist=True))(data0)
     assert wrist.shape == (12, 12, 3) and wrist.dtype == jnp.uint8
+    # ... and sees the table, the objects and the fingers, not the inside of the hand it sits in
+    colours, counts = np.unique(np.asarray(wrist).reshape(-1, 3), axis=0, return_counts=True)
+    assert len(colours) > 4 and counts.max() < 0.9 * counts.sum()
     assert not np.array_equal(np.asarray(wrist), np.asarray(jax.jit(lambda d: env.render(d, size=12))(data0)))
 
 

@@ -65,6 +65,39 @@ def test_demos_format_and_reproducibility(env, data, tmp_path):
     assert one["length"].shape == (2,) and one["meta"]["per_task"] == 1
 
 
+def test_demos_record_the_plan_steps_objects(data):
+    """``objects`` holds the plan step's A and B; these tasks (press, open) act on one object, so B is A."""
+    assert data["objects"].shape == (4, 48, 2, 3) and data["objects"].dtype == np.float32
+    np.testing.assert_array_equal(data["objects"][:, :, 0], data["objects"][:, :, 1])
+    # the positions follow the state: the button goes down when pressed, the drawer comes out when pulled
+    last = data["objects"][np.arange(4), data["length"] - 1, 0]
+    first = data["objects"][:, 0, 0]
+    press, drawer = data["task_id"] == 0, data["task_id"] == 1
+    assert np.all(last[press, 2] < first[press, 2] - 0.005) and np.all(last[drawer, 1] < first[drawer, 1] - 0.05)
+    old = {k: v for k, v in data.items() if k != "objects"}
+    with pytest.raises(ValueError, match="policy.object_aux > 0 needs object positions"):
+        demos.object_norm(old)
+    mean, std = demos.object_norm(data)
+    assert mean.shape == std.shape == (6,) and np.all(std >= 0.01)
+
+
+def test_wrist_camera_demos_and_sft_with_object_aux():
+    """With env.wrist_camera the demos record the wrist view, SFT feeds it to the policy (its own
+    encoder), and the auxiliary object loss trains from the recorded positions."""
+    from envs.env import observation_spec
+
+    wenv = make_suite("goal", tasks=["press_button"], wrist_camera=True)[0]
+    wdata = demos.generate(wenv, 1, seed=0, max_steps=12, batch=2, keep_failed=True)  # too short to succeed
+    assert wdata["wrist_image"].shape == wdata["image"].shape and wdata["meta"]["wrist_camera"] is True
+    assert not np.array_equal(wdata["wrist_image"], wdata["image"])
+    policy = make_policy(load_config(None, ["policy.object_aux=1.0"]).policy)
+    params, losses = sft.train(policy, wdata, steps=4, batch_size=8, lr=1e-3, weight_decay=0.0, warmup=1,
+                               log_every=4, seed=0)
+    assert np.all(np.isfinite(losses)) and "wrist_encoder" in params["params"]["Backbone_0"]
+    like = policy.init(jax.random.PRNGKey(0), observation_spec(32, wrist_camera=True))
+    assert jax.tree_util.tree_structure(like) == jax.tree_util.tree_structure(params)
+
+
 def test_sample_batch_shapes(data):
     stats = demos.action_stats(data)
     dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length")}

@@ -118,6 +118,67 @@ def test_keypoint_tokens_follow_the_image(kind):
     assert not np.allclose(out[0], out[1])
 
 
+@pytest.mark.parametrize("kind", ["discrete", "flow"])
+def test_wrist_image_gets_its_own_encoder_and_is_read(kind):
+    """With a ``wrist_image`` in the observation the backbone adds a second conv stack; the agent view's
+    parameters keep their names (shipped bases load), and the wrist view changes the output."""
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.policies import make_policy
+
+    pol = make_policy(PolicyConfig(kind=kind, size="tiny", horizon=2), vocab_size=64)
+    spec = {**SPEC, "wrist_image": SPEC["image"]}
+    key = "backbone" if kind == "flow" else "Backbone_0"
+    plain, params = (pol.init(jax.random.PRNGKey(0), s)["params"][key] for s in (SPEC, spec))
+    params = pol.init(jax.random.PRNGKey(0), spec)
+    assert set(params["params"][key]) - set(plain) == {"wrist_encoder", "wrist_pos"}
+    obs = _obs(2)
+    obs["wrist_image"] = jnp.zeros_like(obs["image"])
+    chunk, aux = pol.sample(params, obs, jax.random.PRNGKey(1), 1.0)
+    np.testing.assert_allclose(pol.log_prob(params, obs, aux), aux.log_prob, rtol=1e-5, atol=1e-5)
+    lit = {**obs, "wrist_image": obs["wrist_image"].at[:, 4:8, 4:8].set(255)}
+    assert not np.allclose(np.asarray(pol.greedy(params, obs)), np.asarray(pol.greedy(params, lit)))
+
+
+@pytest.mark.parametrize("kind", ["discrete", "flow"])
+def test_object_aux_head_learns_the_positions(kind):
+    """policy.object_aux > 0 adds a head on the backbone's features whose error enters sft_loss; fitting
+    sft_loss drives that error down; with 0 there is no head and the targets are ignored."""
+    from t2vla_jax.config import PolicyConfig
+    from t2vla_jax.policies import make_policy
+
+    pol = make_policy(PolicyConfig(kind=kind, size="tiny", horizon=2, object_aux=1.0), vocab_size=64)
+    off = make_policy(PolicyConfig(kind=kind, size="tiny", horizon=2), vocab_size=64)
+    params = pol.init(jax.random.PRNGKey(0), SPEC)
+    assert ("objects" if kind == "flow" else "object_head") in params["params"]
+    assert not {"objects", "object_head"} & set(off.init(jax.random.PRNGKey(0), SPEC)["params"])
+    rng = np.random.default_rng(0)
+    batch = {"obs": _obs(8), "actions": jnp.zeros((8, 2, 7)), "rng": jax.random.PRNGKey(3),
+             "objects": jnp.asarray(rng.normal(size=(8, 6)), jnp.float32)}
+
+    def aux_error(p):
+        out = pol._net.apply(p, batch["obs"]) if kind == "discrete" else \
+            pol._net.apply(p, batch["obs"], jnp.zeros((8, 2, 7)), jnp.ones((8,)))
+        return float(jnp.mean(jnp.square(out[1] - batch["objects"])))
+
+    moved = {**batch, "objects": batch["objects"] + 1.0}
+    assert float(pol.sft_loss(params, moved)) > float(pol.sft_loss(params, batch))
+    p_off = off.init(jax.random.PRNGKey(0), SPEC)
+    assert float(off.sft_loss(p_off, moved)) == pytest.approx(float(off.sft_loss(p_off, batch)))
+    opt = optax.adam(3e-3)
+    state = opt.init(params)
+
+    @jax.jit
+    def step(p, s):
+        g = jax.grad(pol.sft_loss)(p, batch)
+        u, s = opt.update(g, s)
+        return optax.apply_updates(p, u), s
+
+    first = aux_error(params)
+    for _ in range(150):
+        params, state = step(params, state)
+    assert aux_error(params) < 0.1 * first
+
+
 def test_bad_config():
     with pytest.raises(ValueError, match=r"policy.size must be one of \['tiny', 'small', 'base'\]"):
         DiscretePolicy(size="huge")
@@ -127,6 +188,8 @@ def test_bad_config():
         DiscretePolicy(decode="smoothed", decode_sigma=0.0)
     with pytest.raises(ValueError, match=r"policy.keypoints must be in 0..64"):
         DiscretePolicy(keypoints=-1)
+    with pytest.raises(ValueError, match=r"policy.object_aux must be >= 0"):
+        DiscretePolicy(object_aux=-0.5)
 
 
 def _ragged_logits(n_bins=32):
