@@ -44,7 +44,6 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
-
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True)
     p.add_argument("--inits", type=int, default=50)

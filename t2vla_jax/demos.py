@@ -46,7 +46,7 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
     k_reset, k_exp, k_loop = jax.random.split(rng, 3)
     state = env.reset_to(k_reset, task_id, -1)
     es = init_expert(k_exp, speed_range)
-    n_plan = n_plan_steps(env, task_id)
+    n_plan = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
 
     def body(carry, key):
         state, es = carry
@@ -55,7 +55,7 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
         nxt = env.step(state, action, observe=True)
         out = {"image": obs["image"], "proprio": obs["proprio"], "action": action,
                **({"wrist_image": obs["wrist_image"]} if "wrist_image" in obs else {}),
-               "objects": _plan_objects(env, state, es, task_id),
+               "objects": _plan_objects(env, state, es, task_id, n_plan),
                "active": es.step_idx < n_plan, "success": nxt.info["success"]}
         return (nxt, es_next), out
 
@@ -63,19 +63,15 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
     return traj
 
 
-def _plan_objects(env: ManipulationEnv, state, es, task_id):
+def _plan_objects(env: ManipulationEnv, state, es, task_id, n_plan):
     """(2, 3) world positions of the current plan step's objects A and B (A twice when the skill has no
     B); after the plan's last step, those of the last step."""
     t = env._task_arrays
-    s = jnp.clip(jnp.minimum(es.step_idx, n_plan_steps(env, task_id) - 1), 0, t["plan_a"].shape[1] - 1)
+    s = jnp.clip(jnp.minimum(es.step_idx, n_plan - 1), 0, t["plan_a"].shape[1] - 1)
     a = t["plan_a"][task_id, s]
     b = jnp.where(t["plan_b"][task_id, s] >= 0, t["plan_b"][task_id, s], a)
     pos = env.entity_state(state.pipeline_state)[0]
     return jnp.stack([pos[a], pos[b]]).astype(jnp.float32)
-
-
-def n_plan_steps(env: ManipulationEnv, task_id):
-    return jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
 
 
 _RUNNERS: dict = {}

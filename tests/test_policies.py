@@ -128,7 +128,7 @@ def test_wrist_image_gets_its_own_encoder_and_is_read(kind):
     pol = make_policy(PolicyConfig(kind=kind, size="tiny", horizon=2), vocab_size=64)
     spec = {**SPEC, "wrist_image": SPEC["image"]}
     key = "backbone" if kind == "flow" else "Backbone_0"
-    plain, params = (pol.init(jax.random.PRNGKey(0), s)["params"][key] for s in (SPEC, spec))
+    plain = pol.init(jax.random.PRNGKey(0), SPEC)["params"][key]
     params = pol.init(jax.random.PRNGKey(0), spec)
     assert set(params["params"][key]) - set(plain) == {"wrist_encoder", "wrist_pos"}
     obs = _obs(2)
