@@ -1,10 +1,11 @@
 # T²VLA on the goal suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
-# The base (49.6%, below the 80-92% band; docs/RESULTS.md) comes from:
-# python -m t2vla_jax.calibrate --suites goal --regimes discrete_full --decode mean argmax --max-steps 4000 --eval-every 1000 --out bases
+# The base (78.6%, just below the 80-92% band; docs/RESULTS.md) sees the wrist camera too, and comes from:
+# python -m t2vla_jax.calibrate --suites goal --regimes discrete_full --decode mean --max-steps 12000 --eval-every 3000 \
+#     --wrist-camera --lr 6e-4 --ema-decay 0.999 --out bases
 stage: ttrl
 run_dir: runs/goal_discrete
-env: {suite: goal}
+env: {suite: goal, wrist_camera: true}
 policy: {kind: discrete, size: small}
 demos: {per_task: 50}
 eval: {inits: 50, every: 10, videos: 4}

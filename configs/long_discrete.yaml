@@ -1,7 +1,7 @@
 # T²VLA on the long suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
-# The base (29.0%, below the 80-92% band; docs/RESULTS.md) comes from:
-# python -m t2vla_jax.calibrate --suites long --regimes discrete_full --decode mean --max-steps 5000 --eval-every 1000 --out bases
+# The base (34.2%, below the 80-92% band; docs/RESULTS.md) comes from:
+# python -m t2vla_jax.calibrate --suites long --regimes discrete_full --decode mean --max-steps 12000 --eval-every 3000 --out bases
 stage: ttrl
 run_dir: runs/long_discrete
 env: {suite: long}

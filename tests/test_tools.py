@@ -163,14 +163,16 @@ def test_shipped_base_loads_and_acts(name):
     meta = checkpoint.load_policy_meta(path)
     assert f"{meta['suite']}_{meta['regime']}" == name
     policy, greedy = _jitted_policy(tuple(sorted(meta["policy"].items())))
-    s = meta["image_size"]
-    like = policy.init(jax.random.PRNGKey(1), observation_spec(s))
+    s, wrist = meta["image_size"], meta.get("wrist_camera", False)
+    like = policy.init(jax.random.PRNGKey(1), observation_spec(s, wrist_camera=wrist))
     params = checkpoint.load_policy(path, like)
     assert jax.tree_util.tree_structure(params) == jax.tree_util.tree_structure(like)
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(like)))
     ActionStats.from_json(meta["action_stats"])
     obs = {"image": jnp.zeros((2, s, s, 3), jnp.uint8), "proprio": jnp.zeros((2, 6)),
            "instruction": jnp.ones((2, MAX_TOKENS), jnp.int32)}
+    if wrist:
+        obs["wrist_image"] = jnp.zeros((2, s, s, 3), jnp.uint8)
     chunk = np.asarray(greedy(params, obs))
     assert chunk.shape == (2, meta["policy"]["horizon"], 7)
     assert np.isfinite(chunk).all() and np.abs(chunk).max() <= 1.0 + 1e-5
