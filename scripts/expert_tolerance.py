@@ -8,6 +8,14 @@ or an unturned gripper already drop success, an image where a cube is ~2 px cann
 
     python scripts/expert_tolerance.py --suite goal --sigmas 0 3 6 10 --inits 20 \
         --json docs/measurements/expert_tolerance/goal.json
+
+With ``--codec-base BASE`` every expert action also goes through what that base's policy can emit before
+the env steps it: normalised by the base's action statistics (clipped to their 1st-99th percentiles, the
+gripper reduced to its sign), quantised to the discrete policy's bins, and mapped back. A task the
+expert solves only with actions outside that set cannot be imitated, however good the policy.
+
+    python scripts/expert_tolerance.py --suite goal --sigmas 0 --no-yaw-blind --inits 20 \
+        --codec-base bases/goal_discrete_full --json docs/measurements/expert_tolerance/goal_codec.json
 """
 import argparse
 import json
@@ -35,6 +43,36 @@ class _BlurredView:
         return pos, yaw * self._yaw_scale, floor, joint_q
 
 
+class _ThroughCodec:
+    """The env, except that ``step`` first passes the action through ``codec`` (a pure function of the
+    action): the actions a policy can emit, as opposed to the expert's own."""
+
+    def __init__(self, env, codec):
+        self._env, self._codec = env, codec
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def step(self, state, action, **kw):
+        return self._env.step(state, self._codec(action), **kw)
+
+
+def policy_codec(meta):
+    """Environment action -> the nearest action the base of ``meta`` (its ``policy.json``) can emit."""
+    from t2vla_jax.actions import ActionStats
+    from t2vla_jax.policies.discrete import actions_to_tokens, tokens_to_actions
+
+    stats = ActionStats.from_json(meta["action_stats"])
+    n_bins = meta["policy"].get("n_bins") if meta["policy"]["kind"] == "discrete" else None
+
+    def codec(action):
+        a = stats.normalize(action)
+        if n_bins:
+            a = tokens_to_actions(actions_to_tokens(a, n_bins), n_bins)
+        return stats.denormalize(a)
+    return codec
+
+
 def main(argv=None):
     import jax
     import jax.numpy as jnp
@@ -52,6 +90,9 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=100)
     p.add_argument("--json", default=None)
+    p.add_argument("--no-yaw-blind", action="store_true", help="skip the yaw-blind rows")
+    p.add_argument("--codec-base", default=None,
+                   help="a base folder: the expert acts through the actions its policy can emit")
     args = p.parse_args(argv)
     if not 1 <= args.inits <= 50:
         p.error(f"--inits must be in 1..50, got {args.inits}")
@@ -59,16 +100,24 @@ def main(argv=None):
         p.error(f"--sigmas must be >= 0 mm, got {args.sigmas}")
 
     env, tasks = make_suite(args.suite, camera_enabled=False)
+    if args.codec_base:
+        from t2vla_jax import checkpoint
+        meta = checkpoint.load_policy_meta(args.codec_base)
+        if meta["suite"] != args.suite:
+            p.error(f"--codec-base {args.codec_base} is a {meta['suite']} base, not {args.suite}")
+        acting = _ThroughCodec(env, policy_codec(meta))
+    else:
+        acting = env
     horizon = int(tasks.horizon.max())
     n_ent = len(env.suite.objects)
 
     def one(key, task_id, init, sigma_m, yaw_scale):
         k_off, k_run = jax.random.split(key)
-        view = _BlurredView(env, sigma_m * jax.random.normal(k_off, (n_ent, 2)), yaw_scale)
+        view = _BlurredView(acting, sigma_m * jax.random.normal(k_off, (n_ent, 2)), yaw_scale)
         return rollout_expert(view, k_run, task_id, init, horizon)[1]["success"].any()
 
     run = jax.jit(jax.vmap(one))
-    conds = [(s, yb) for yb in (False, True) for s in args.sigmas]
+    conds = [(s, yb) for yb in ((False,) if args.no_yaw_blind else (False, True)) for s in args.sigmas]
     tid = np.repeat(np.arange(env.n_tasks), args.inits)
     ini = np.tile(np.arange(args.inits), env.n_tasks)
     rows = []
@@ -102,7 +151,7 @@ def main(argv=None):
         dev = jax.devices()[0]
         with open(args.json, "w") as f:
             json.dump({"command": "python scripts/expert_tolerance.py " + " ".join(argv or sys.argv[1:]),
-                       "suite": args.suite, "inits": args.inits, "seed": args.seed,
+                       "suite": args.suite, "inits": args.inits, "seed": args.seed, "codec_base": args.codec_base,
                        "device": f"{dev.platform} {getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                        "rows": rows}, f, indent=1)
 

@@ -254,3 +254,29 @@ def test_calibrate_refuses_a_bad_image_size_before_any_work(tmp_path):
                          capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 2 and "--image-size" in out.stderr and "8..256" in out.stderr
     assert not (tmp_path / "c").exists()
+
+
+def test_policy_codec_is_what_a_discrete_base_can_emit():
+    """expert_tolerance --codec-base: the gripper goes to its sign (the expert's half-open push grip 0.45
+    becomes closed), continuous dimensions land within half a bin of themselves inside the statistics'
+    range and are clipped outside it, and constant dimensions take their recorded value."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    sys.path.insert(0, ROOT)
+    from scripts.expert_tolerance import policy_codec
+
+    with open(os.path.join(ROOT, "bases", "goal_discrete_full", "policy.json")) as f:
+        meta = json.load(f)
+    stats = meta["action_stats"]
+    low, high, varies = (np.asarray(stats[k]) for k in ("low", "high", "varies"))
+    codec = policy_codec(meta)
+    mid = np.where(varies, 0.3 * low + 0.7 * high, low)
+    a = jnp.asarray(np.concatenate([mid[:6], [0.45]]), jnp.float32)
+    out = np.asarray(codec(a))
+    assert out[6] == 1.0 and np.asarray(codec(a.at[6].set(-0.2)))[6] == -1.0
+    half_bin = (high - low) / meta["policy"]["n_bins"] / 2
+    np.testing.assert_array_less(np.abs(out[:6] - mid[:6]), half_bin[:6] + 1e-6)
+    beyond = np.asarray(codec(jnp.asarray(np.concatenate([high[:6] + 0.5, [1.0]]), jnp.float32)))
+    assert np.all(beyond[:6][varies[:6]] <= high[:6][varies[:6]] + 1e-6)
+    assert np.allclose(beyond[:6][~varies[:6]], low[:6][~varies[:6]])
