@@ -2,8 +2,9 @@
 tasks whose first plan step is pick_place."""
 
 
-def load_base(path: str):
-    """A policy folder (calibrate or the sft stage) with the env it was evaluated in."""
+def load_base(path: str, decode: str | None = None):
+    """A policy folder (calibrate or the sft stage) with the env it was evaluated in; ``decode`` overrides
+    a discrete base's greedy decoding rule."""
     import jax
 
     from envs.env import make_suite, observation_spec
@@ -13,6 +14,8 @@ def load_base(path: str):
     from t2vla_jax.policies import make_policy
 
     meta = checkpoint.load_policy_meta(path)
+    if decode is not None and meta["policy"]["kind"] == "discrete":
+        meta = dict(meta, policy=dict(meta["policy"], decode=decode))
     policy = make_policy(PolicyConfig(**meta["policy"]))
     wrist = meta.get("wrist_camera", False)
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)

@@ -280,3 +280,18 @@ def test_policy_codec_is_what_a_discrete_base_can_emit():
     beyond = np.asarray(codec(jnp.asarray(np.concatenate([high[:6] + 0.5, [1.0]]), jnp.float32)))
     assert np.all(beyond[:6][varies[:6]] <= high[:6][varies[:6]] + 1e-6)
     assert np.allclose(beyond[:6][~varies[:6]], low[:6][~varies[:6]])
+
+
+def test_trace_vs_expert_landing_and_refusal(capsys):
+    """The landing point is the first step below the height (-1 if none), and an unknown task is refused
+    with the suite's task names before anything is compiled."""
+    import numpy as np
+
+    sys.path.insert(0, ROOT)
+    from scripts import trace_vs_expert
+
+    ee = np.array([[0, 0, 0.2], [0, 0, 0.07], [0.01, 0.02, 0.05], [0, 0, 0.03]])
+    assert trace_vs_expert.landing(ee, 0.06) == 2 and trace_vs_expert.landing(ee, 0.01) == -1
+    with pytest.raises(SystemExit):
+        trace_vs_expert.main(["--base", os.path.join(ROOT, "bases", "goal_flow_fewshot"), "--task", "fly"])
+    assert "push_blue_block_left" in capsys.readouterr().err
