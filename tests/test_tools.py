@@ -295,3 +295,36 @@ def test_trace_vs_expert_landing_and_refusal(capsys):
     with pytest.raises(SystemExit):
         trace_vs_expert.main(["--base", os.path.join(ROOT, "bases", "goal_flow_fewshot"), "--task", "fly"])
     assert "push_blue_block_left" in capsys.readouterr().err
+
+
+def test_plan_progress_pairs_steps_with_clauses_and_flags_an_undone_step():
+    """Each plan step of a long task is paired with the clause about its object; an episode whose first
+    clause held and then stopped holding is 'undone', and the next object's lift counts only after step 1."""
+    import numpy as np
+
+    sys.path.insert(0, ROOT)
+    from envs.env import make_suite
+    from envs.tasks import PREDICATES
+    from scripts import plan_progress
+
+    env, _ = make_suite("long", image_size=8, camera_enabled=False)
+    ta = env._task_arrays
+    names = [t.name for t in env.suite.tasks]
+    t = names.index("red_on_plate_press_button")
+    clauses = plan_progress.plan_clauses(ta, t)
+    assert len(clauses) == 2
+    assert PREDICATES[int(ta["clause_type"][t, clauses[0]])] == "on"
+    assert PREDICATES[int(ta["clause_type"][t, clauses[1]])] == "pressed"
+
+    holds = np.zeros((10, 2), bool)
+    holds[3:6, 0] = True  # step 1 held from step 3 to 5, then undone
+    lift = np.zeros(10)
+    lift[1] = 0.05  # the next object raised before step 1 was done: not counted
+    r = plan_progress.summarise(holds, np.zeros(10, bool), lift, [0, 1], 0)
+    assert r["first_step"] == [3, -1] and r["undone"] and not r["next_lifted"] and not r["success"]
+    lift[7] = 0.05
+    holds[:, 0] = np.arange(10) >= 3  # kept
+    holds[8:, 1] = True
+    success = holds.all(-1)
+    r = plan_progress.summarise(holds, success, lift, [0, 1], 0)
+    assert r["first_step"] == [3, 8] and r["success"] and not r["undone"] and r["next_lifted"]
