@@ -199,21 +199,24 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
     return jnp.clip(action, -1.0, 1.0), new
 
 
-def rollout_expert(env: ManipulationEnv, rng: jax.Array, task_id, init_index, n_steps: int, observe: bool = False):
+def rollout_expert(env: ManipulationEnv, rng: jax.Array, task_id, init_index, n_steps: int, observe: bool = False,
+                   speed_range: tuple[float, float] = SPEED_RANGE):
     """Run the expert for ``n_steps`` from a reset; returns (final state, trajectory dict of per-step
-    ``action``, ``success``, ``qpos``, ``proprio`` and, with ``observe``, ``image``).
+    ``action``, ``success``, ``qpos``, ``ee`` (gripper origin), ``proprio`` and, with ``observe``, ``image``).
+    ``speed_range``: the expert's pace factor range ((p, p) fixes it, to compare paths step by step).
 
     Jittable (``n_steps`` static) and vmappable over ``rng``, ``task_id``, ``init_index``.
     """
     k_reset, k_exp, k_loop = jax.random.split(rng, 3)
     state = env.reset_to(k_reset, task_id, init_index)
-    es = init_expert(k_exp)
+    es = init_expert(k_exp, speed_range)
 
     def body(carry, key):
         state, es = carry
         action, es = expert_action(env, state, es, key)
         state = env.step(state, action, observe=observe)
         out = {"action": action, "success": state.info["success"], "qpos": state.pipeline_state.qpos,
+               "ee": env.ee_pose(state.pipeline_state)[0],
                "proprio": state.obs["proprio"] if observe else env.proprio(state.pipeline_state)}
         if observe and env.camera_enabled:
             out["image"] = state.obs["image"]

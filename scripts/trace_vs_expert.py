@@ -35,7 +35,7 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
-    from envs.expert import expert_action, init_expert
+    from envs.expert import rollout_expert
     from t2vla_jax.evaluate import n_chunks_for
     from t2vla_jax.rollout import rollout
 
@@ -77,19 +77,9 @@ def main(argv=None):
 
     @jax.jit
     @jax.vmap
-    def run_expert(reset_key, init, key):
-        k_exp, k_loop = jax.random.split(key)
-        state = env.reset_to(reset_key, t, init)
-        es = init_expert(k_exp, (args.pace, args.pace))
-
-        def body(carry, k):
-            s, es = carry
-            action, es = expert_action(env, s, es, k)
-            s = env.step(s, action, observe=False)
-            return (s, es), (s.info["success"], env.ee_pose(s.pipeline_state)[0])
-
-        _, out = jax.lax.scan(body, (state, es), jax.random.split(k_loop, horizon))
-        return out
+    def run_expert(init, key):
+        traj = rollout_expert(env, key, t, init, horizon, speed_range=(args.pace, args.pace))[1]
+        return traj["success"], traj["ee"]
 
     @jax.jit
     def object_xy():
@@ -98,7 +88,7 @@ def main(argv=None):
 
     t0 = time.time()
     p_succ, p_ee = (np.asarray(x)[:, :horizon] for x in run_policy(params))
-    e_succ, e_ee = (np.asarray(x) for x in run_expert(resets, inits, jax.random.split(jax.random.PRNGKey(1), n)))
+    e_succ, e_ee = (np.asarray(x) for x in run_expert(inits, jax.random.split(jax.random.PRNGKey(1), n)))
     obj = np.asarray(object_xy())
     rows = []
     for e in range(n):
