@@ -1,10 +1,12 @@
 # T²VLA on the long suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
-# The base (34.2%, below the 80-92% band; docs/RESULTS.md) comes from:
-# python -m t2vla_jax.calibrate --suites long --regimes discrete_full --decode mean --max-steps 12000 --eval-every 3000 --out bases
+# The base (40.8% at 10000 steps, below the 80-92% band; docs/RESULTS.md) sees the wrist camera too, and
+# comes from (H100, session 10):
+# python -m t2vla_jax.calibrate --suites long --regimes discrete_full --decode mean --max-steps 20000 --eval-every 5000 \
+#     --wrist-camera --lr 6e-4 --ema-decay 0.999 --out bases
 stage: ttrl
 run_dir: runs/long_discrete
-env: {suite: long}
+env: {suite: long, wrist_camera: true}
 policy: {kind: discrete, size: small}
 demos: {per_task: 50}
 eval: {inits: 50, every: 10, videos: 4}
