@@ -328,3 +328,12 @@ def test_plan_progress_pairs_steps_with_clauses_and_flags_an_undone_step():
     success = holds.all(-1)
     r = plan_progress.summarise(holds, success, lift, [0, 1], 0)
     assert r["first_step"] == [3, 8] and r["success"] and not r["undone"] and r["next_lifted"]
+
+
+def test_plan_progress_refuses_a_suite_without_multi_step_tasks():
+    """Goal's tasks are all one plan step: the script says so instead of running an empty table."""
+    sys.path.insert(0, ROOT)
+    from scripts import plan_progress
+
+    with pytest.raises(SystemExit, match="no task with a plan of two or more steps"):
+        plan_progress.main(["--base", os.path.join(ROOT, "bases", "goal_flow_fewshot"), "--inits", "1"])
