@@ -28,7 +28,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from envs import camera, scene, tokenizer
-from envs.predicates import task_success, yaw_from_quat
+from envs.predicates import clauses_hold, yaw_from_quat
 from envs.tasks import N_EVAL_INITS, SuiteSpec, TaskArrays, compile_tasks, load_suite
 
 POS_SCALE = 0.02
@@ -250,11 +250,15 @@ class ManipulationEnv(Env):
         floor = jnp.where(jnp.asarray(self._ent_floor) > 0, floor, 0.0)
         return pos, yaw, floor, joint_q
 
-    def success(self, data: mjx.Data, task_id: jax.Array) -> jax.Array:
+    def clauses(self, data: mjx.Data, task_id: jax.Array) -> jax.Array:
+        """(MAX_CLAUSES,) bool: each success clause of the task (unused ones hold); diagnosis only."""
         t = self._task_arrays
         pos, yaw, floor, joint_q = self.entity_state(data)
-        return task_success(t["clause_type"][task_id], t["clause_a"][task_id], t["clause_b"][task_id],
+        return clauses_hold(t["clause_type"][task_id], t["clause_a"][task_id], t["clause_b"][task_id],
                             t["clause_param"][task_id], pos, yaw, jnp.asarray(self._ent_half), floor, joint_q)
+
+    def success(self, data: mjx.Data, task_id: jax.Array) -> jax.Array:
+        return jnp.all(self.clauses(data, task_id))
 
 
 @functools.lru_cache(maxsize=None)

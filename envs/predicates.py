@@ -69,8 +69,8 @@ def clause_holds(kind, a, b, param, pos, yaw, half, floor_z, joint_q):
     return results[jnp.maximum(kind, 0)]
 
 
-def task_success(clause_type, clause_a, clause_b, clause_param, pos, yaw, half, floor_z, joint_q):
-    """Conjunction of a task's active clauses (clause_type >= 0)."""
+def clauses_hold(clause_type, clause_a, clause_b, clause_param, pos, yaw, half, floor_z, joint_q):
+    """(MAX_CLAUSES,) bool: each of a task's clauses; unused ones (clause_type < 0) count as holding."""
     holds = jax.vmap(clause_holds, in_axes=(0, 0, 0, 0, None, None, None, None, None))(
         clause_type, clause_a, clause_b, clause_param, pos, yaw, half, floor_z, joint_q)
-    return jnp.all(jnp.where(clause_type >= 0, holds, True))
+    return jnp.where(clause_type >= 0, holds, True)

@@ -16,7 +16,6 @@ aim error are what a better view of the scene could remove.
     python scripts/failure_modes.py --base bases/goal_discrete_full --inits 20 \
         --json docs/measurements/failure_modes/goal_discrete_full.json
 """
-import argparse
 import json
 import os
 import sys
@@ -24,7 +23,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import load_base, pick_place_tasks  # noqa: E402
+from scripts._bases import greedy_episodes, load_base, parse_base_args, pick_place_tasks  # noqa: E402
 
 OUTCOMES = ("success", "lifted", "wrong object", "reached", "not reached")
 LIFT_M, REACH_XY_M, REACH_Z_M = 0.03, 0.015, 0.05
@@ -53,40 +52,19 @@ def classify(success, ee, obj_pos, target):
 
 def main(argv=None):
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from t2vla_jax.evaluate import n_chunks_for
-    from t2vla_jax.rollout import rollout
-
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--base", required=True, help="a policy folder written by calibrate or the sft stage")
-    p.add_argument("--inits", type=int, default=20, help="fixed evaluation states per task (1..50)")
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
-    if not 1 <= args.inits <= 50:
-        p.error(f"--inits must be in 1..50, got {args.inits}")
-
+    args = parse_base_args(__doc__, argv)
     meta, policy, env, params, stats = load_base(args.base)
     ta = env._task_arrays
     movable_of = {e: i for i, e in enumerate(j for j, o in enumerate(env.suite.objects) if o.movable)}
     picks = pick_place_tasks(env)
     if not picks:
         raise SystemExit(f"suite {meta['suite']!r} has no task that starts with pick_place")
-    tasks = jnp.asarray(np.repeat(picks, args.inits), jnp.int32)
-    inits = jnp.asarray(np.tile(np.arange(args.inits), len(picks)), jnp.int32)
-    n_chunks = n_chunks_for(env, policy.horizon, None)
-
-    @jax.jit
-    def run(params):
-        state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), tasks.shape[0]), tasks, inits)
-        _, rec = rollout(env, policy, params, stats, state, jax.random.PRNGKey(0), n_chunks=n_chunks,
-                         greedy=True, record_qpos=True)
-        idx = jnp.asarray(env._free_qadr)[:, None] + jnp.arange(3)[None]
-        return rec["success"], rec["ee"], rec["qpos"][:, :, idx]
 
     t0 = time.time()
-    success, ee, obj = (np.asarray(x) for x in run(params))
+    tasks, rec, obj = greedy_episodes(env, policy, params, stats, picks, args.inits)
+    success, ee, obj = np.asarray(rec["success"]), np.asarray(rec["ee"]), np.asarray(obj)
     horizon = np.asarray(env.tasks.horizon)[np.asarray(tasks)]
     result = {"base": args.base, "suite": meta["suite"], "inits": args.inits, "decode": meta["policy"].get("decode"),
               "device": f"{jax.devices()[0].platform} {getattr(jax.devices()[0], 'device_kind', '')}",

@@ -17,7 +17,6 @@ rollout is the evaluator's own.
     python scripts/plan_progress.py --base bases/long_discrete_full --inits 20 \
         --json docs/measurements/plan_progress/long_discrete_full.json
 """
-import argparse
 import json
 import os
 import sys
@@ -25,7 +24,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import load_base  # noqa: E402
+from scripts._bases import greedy_episodes, load_base, parse_base_args  # noqa: E402
 
 LIFT_M = 0.03
 
@@ -43,7 +42,7 @@ def plan_clauses(ta, task: int) -> list[int]:
     return out
 
 
-def summarise(holds, success, lift, steps_clause, second_obj):
+def summarise(holds, success, lift, steps_clause):
     """One episode. holds (T, n_clauses) bool; success (T,) bool; lift (T,) height gain of the second step's
     object (or None); steps_clause: plan step -> clause index. Returns a dict of flags."""
     import numpy as np
@@ -63,52 +62,28 @@ def summarise(holds, success, lift, steps_clause, second_obj):
 
 def main(argv=None):
     import jax
-    import jax.numpy as jnp
     import numpy as np
     from mujoco import mjx
 
-    from envs.predicates import clause_holds
     from envs.tasks import SKILLS
-    from t2vla_jax.evaluate import n_chunks_for
-    from t2vla_jax.rollout import rollout
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--base", required=True, help="a policy folder written by calibrate or the sft stage")
-    p.add_argument("--inits", type=int, default=20, help="fixed evaluation states per task (1..50)")
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
-    if not 1 <= args.inits <= 50:
-        p.error(f"--inits must be in 1..50, got {args.inits}")
-
+    args = parse_base_args(__doc__, argv)
     meta, policy, env, params, stats = load_base(args.base)
     ta = env._task_arrays
     multi = [t for t in range(env.n_tasks) if int(ta["plan_skill"][t, 1]) != 0]
     if not multi:
         raise SystemExit(f"suite {meta['suite']!r} has no task with a plan of two or more steps")
-    tasks = jnp.asarray(np.repeat(multi, args.inits), jnp.int32)
-    inits = jnp.asarray(np.tile(np.arange(args.inits), len(multi)), jnp.int32)
-    n_chunks = n_chunks_for(env, policy.horizon, None)
-    ct, ca, cb, cp = (jnp.asarray(ta[k]) for k in ("clause_type", "clause_a", "clause_b", "clause_param"))
-    half = jnp.asarray(env._ent_half)
     data0 = mjx.make_data(env.sys)
 
-    def clauses_at(qpos, task):
-        """(n_clauses,) bool: every clause of ``task`` in the state with joint positions ``qpos``."""
-        pos, yaw, floor, joint_q = env.entity_state(mjx.kinematics(env.sys, data0.replace(qpos=qpos)))
-        return jax.vmap(clause_holds, in_axes=(0, 0, 0, 0, None, None, None, None, None))(
-            ct[task], ca[task], cb[task], cp[task], pos, yaw, half, floor, joint_q)
-
     @jax.jit
-    def run(params):
-        state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), tasks.shape[0]), tasks, inits)
-        _, rec = rollout(env, policy, params, stats, state, jax.random.PRNGKey(0), n_chunks=n_chunks,
-                         greedy=True, record_qpos=True)
-        holds = jax.vmap(lambda q, t: jax.vmap(lambda qq: clauses_at(qq, t))(q))(rec["qpos"], tasks)
-        idx = jnp.asarray(env._free_qadr)[:, None] + jnp.arange(3)[None]
-        return rec["success"], holds, rec["qpos"][:, :, idx][..., 2]
+    def replay(qpos, tasks):
+        """(N, T, n_clauses) bool: the env's own clauses, in the states of the recorded joint positions."""
+        at = lambda q, t: env.clauses(mjx.kinematics(env.sys, data0.replace(qpos=q)), t)  # noqa: E731
+        return jax.vmap(lambda qs, t: jax.vmap(lambda q: at(q, t))(qs))(qpos, tasks)
 
     t0 = time.time()
-    success, holds, obj_z = (np.asarray(x) for x in run(params))
+    tasks, rec, obj = greedy_episodes(env, policy, params, stats, multi, args.inits)
+    success, holds, obj_z = (np.asarray(x) for x in (rec["success"], replay(rec["qpos"], tasks), obj[..., 2]))
     horizon = np.asarray(env.tasks.horizon)[np.asarray(tasks)]
     movable_of = {e: i for i, e in enumerate(j for j, o in enumerate(env.suite.objects) if o.movable)}
     result = {"base": args.base, "suite": meta["suite"], "inits": args.inits,
@@ -116,9 +91,7 @@ def main(argv=None):
               "device": f"{jax.devices()[0].platform} {getattr(jax.devices()[0], 'device_kind', '')}",
               "seconds": round(time.time() - t0, 1), "tasks": {}}
     # The replayed clauses must say what the env said: their conjunction is the env's success flag.
-    active = np.asarray(ta["clause_type"])[np.asarray(tasks)] >= 0  # (N, n_clauses)
-    replayed = np.where(active[:, None, :], holds, True).all(-1)
-    result["replay_agreement"] = float((replayed == success).mean())
+    result["replay_agreement"] = float((holds.all(-1) == success).mean())
     if result["replay_agreement"] < 0.999:
         raise SystemExit(f"replayed clauses disagree with the env's success on "
                          f"{1 - result['replay_agreement']:.2%} of steps")
@@ -135,7 +108,7 @@ def main(argv=None):
         for e in range(k * args.inits, (k + 1) * args.inits):
             h = int(horizon[e])
             lift = None if second is None else obj_z[e, :h, second] - obj_z[e, 0, second]
-            rows.append(summarise(holds[e, :h], success[e, :h], lift, steps_clause, second))
+            rows.append(summarise(holds[e, :h], success[e, :h], lift, steps_clause))
         counts = [sum(r["first_step"][0] >= 0 for r in rows), sum(r["first_step"][1] >= 0 for r in rows),
                   sum(r["success"] for r in rows), sum(r["undone"] for r in rows),
                   sum(r["next_lifted"] for r in rows)]

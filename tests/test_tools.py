@@ -320,13 +320,13 @@ def test_plan_progress_pairs_steps_with_clauses_and_flags_an_undone_step():
     holds[3:6, 0] = True  # step 1 held from step 3 to 5, then undone
     lift = np.zeros(10)
     lift[1] = 0.05  # the next object raised before step 1 was done: not counted
-    r = plan_progress.summarise(holds, np.zeros(10, bool), lift, [0, 1], 0)
+    r = plan_progress.summarise(holds, np.zeros(10, bool), lift, [0, 1])
     assert r["first_step"] == [3, -1] and r["undone"] and not r["next_lifted"] and not r["success"]
     lift[7] = 0.05
     holds[:, 0] = np.arange(10) >= 3  # kept
     holds[8:, 1] = True
     success = holds.all(-1)
-    r = plan_progress.summarise(holds, success, lift, [0, 1], 0)
+    r = plan_progress.summarise(holds, success, lift, [0, 1])
     assert r["first_step"] == [3, 8] and r["success"] and not r["undone"] and r["next_lifted"]
 
 
