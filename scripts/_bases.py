@@ -1,5 +1,18 @@
-"""What the diagnosis scripts share: a shipped base loaded as (meta, policy, env, params, stats), and the
-tasks whose first plan step is pick_place."""
+"""What the diagnosis scripts share: a shipped base loaded as (meta, policy, env, params, stats), the
+tasks whose first plan step is pick_place, and one rule for "the gripper came down to an object"."""
+
+# An object counts as lifted when raised this far; the gripper "reached" it when its origin came within
+# REACH_XY_M of the object in xy while at most REACH_Z_M above it (fingers down at the object).
+LIFT_M, REACH_XY_M, REACH_Z_M = 0.03, 0.015, 0.05
+
+
+def low_xy_distance(ee, obj):
+    """(T,) xy distance (m) from the gripper origin ``ee`` (T, 3) to an object ``obj`` (T, 3) at the steps
+    where the gripper is low enough to grasp it (<= REACH_Z_M above it), +inf at the others."""
+    import numpy as np
+
+    xy = np.linalg.norm(ee[:, :2] - obj[:, :2], axis=-1)
+    return np.where((ee[:, 2] - obj[:, 2]) <= REACH_Z_M, xy, np.inf)
 
 
 def load_base(path: str, decode: str | None = None):

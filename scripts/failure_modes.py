@@ -23,10 +23,10 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import greedy_episodes, load_base, parse_base_args, pick_place_tasks  # noqa: E402
+from scripts._bases import (LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance,  # noqa: E402
+                           parse_base_args, pick_place_tasks)
 
 OUTCOMES = ("success", "lifted", "wrong object", "reached", "not reached")
-LIFT_M, REACH_XY_M, REACH_Z_M = 0.03, 0.015, 0.05
 
 
 def classify(success, ee, obj_pos, target):
@@ -36,10 +36,7 @@ def classify(success, ee, obj_pos, target):
     import numpy as np
 
     lift = obj_pos[:, :, 2].max(0) - obj_pos[0, :, 2]  # (n_movable,)
-    a = obj_pos[:, target]
-    xy = np.linalg.norm(ee[:, :2] - a[:, :2], axis=-1)
-    low = (ee[:, 2] - a[:, 2]) <= REACH_Z_M
-    closest = float(xy[low].min()) if low.any() else float("inf")
+    closest = float(low_xy_distance(ee, obj_pos[:, target]).min())
     others = np.delete(lift, target)
     if success.any():
         return 0, closest

@@ -9,7 +9,11 @@ with the first clause about the same object. For every greedy episode on the fix
   undone          plan step 1's clause held, then stopped holding before success (e.g. the placed cube
                   picked up again, or knocked off);
   next lifted     for a second step that is pick_place: its object was raised >= 3 cm after step 1 was done
-                  (the policy went on to the next object), whether or not it was placed.
+                  (the policy went on to the next object), whether or not it was placed;
+  next reached    for the same steps: after step 1 was done, the gripper came down to that object
+                  (within 1.5 cm of it in xy, <= 5 cm above it; failure_modes.py's rule), lifted or not.
+                  ``next_closest_mm`` is that closest low approach, so a second pick that was never
+                  lifted reads as an aim error (not reached, by how many mm) or a failed grasp (reached).
 
 The clauses are evaluated after the rollout, from the recorded joint positions (MJX kinematics), so the
 rollout is the evaluator's own.
@@ -24,9 +28,9 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import greedy_episodes, load_base, parse_base_args  # noqa: E402
+from scripts._bases import LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance, parse_base_args  # noqa: E402
 
-LIFT_M = 0.03
+NEAR_MISS_MM = 50.0
 
 
 def plan_clauses(ta, task: int) -> list[int]:
@@ -42,9 +46,11 @@ def plan_clauses(ta, task: int) -> list[int]:
     return out
 
 
-def summarise(holds, success, lift, steps_clause):
+def summarise(holds, success, lift, steps_clause, approach=None, offset=None):
     """One episode. holds (T, n_clauses) bool; success (T,) bool; lift (T,) height gain of the second step's
-    object (or None); steps_clause: plan step -> clause index. Returns a dict of flags."""
+    object (or None); steps_clause: plan step -> clause index; approach (T,) the gripper's low xy distance
+    to that object (``low_xy_distance``; or None); offset (T, 2) gripper minus object in xy (m; or None),
+    recorded at the closest low approach. Returns a dict of flags."""
     import numpy as np
 
     first = [int(np.argmax(holds[:, c])) if c >= 0 and holds[:, c].any() else -1 for c in steps_clause]
@@ -57,7 +63,34 @@ def summarise(holds, success, lift, steps_clause):
         undone = bool((~after).any())
     out["undone"] = undone
     out["next_lifted"] = bool(lift is not None and first[0] >= 0 and (lift[first[0]:] >= LIFT_M).any())
+    closest = float(approach[first[0]:].min()) if approach is not None and first[0] >= 0 else float("inf")
+    out["next_reached"] = closest <= REACH_XY_M
+    out["next_closest_mm"] = round(closest * 1000, 1) if np.isfinite(closest) else None
+    out["next_offset_mm"] = None
+    if offset is not None and np.isfinite(closest):
+        at = first[0] + int(np.argmin(approach[first[0]:]))
+        out["next_offset_mm"] = [round(float(v) * 1000, 1) for v in offset[at]]
     return out
+
+
+def second_pick_summary(tasks: dict) -> dict:
+    """Over the episodes whose step 1 was done and whose step 2 is pick_place: how many lifted the second
+    object, and of those that did not, how many reached it (a failed grasp) or not (an aim error, with the
+    median closest approach in mm; None if the gripper never came low near it)."""
+    import numpy as np
+
+    rows = [r for v in tasks.values() if v["plan"][1] == "pick_place" for r in v["episodes"]
+            if r["first_step"][0] >= 0]
+    missed = [r for r in rows if not r["next_lifted"]]
+    far = [r["next_closest_mm"] for r in missed if not r["next_reached"] and r["next_closest_mm"] is not None]
+    return {"attempts": len(rows), "lifted": len(rows) - len(missed), "not_lifted": len(missed),
+            "reached": sum(r["next_reached"] for r in missed), "not_reached": sum(not r["next_reached"] for r in missed),
+            "not_reached_closest_mm_median": round(float(np.median(far)), 1) if far else None,
+            # where the gripper came down, relative to the object, in the misses within 5 cm: a shared
+            # direction is a bias of the policy's aim, a spread is imprecision
+            "near_miss_offset_mm": [r["next_offset_mm"] for r in missed if not r["next_reached"]
+                                    and r["next_closest_mm"] is not None and r["next_closest_mm"] <= NEAR_MISS_MM],
+            "never_low": sum(r["next_closest_mm"] is None for r in missed)}
 
 
 def main(argv=None):
@@ -83,7 +116,7 @@ def main(argv=None):
 
     t0 = time.time()
     tasks, rec, obj = greedy_episodes(env, policy, params, stats, multi, args.inits)
-    success, holds, obj_z = (np.asarray(x) for x in (rec["success"], replay(rec["qpos"], tasks), obj[..., 2]))
+    success, holds, obj, ee = (np.asarray(x) for x in (rec["success"], replay(rec["qpos"], tasks), obj, rec["ee"]))
     horizon = np.asarray(env.tasks.horizon)[np.asarray(tasks)]
     movable_of = {e: i for i, e in enumerate(j for j, o in enumerate(env.suite.objects) if o.movable)}
     result = {"base": args.base, "suite": meta["suite"], "inits": args.inits,
@@ -96,7 +129,7 @@ def main(argv=None):
         raise SystemExit(f"replayed clauses disagree with the env's success on "
                          f"{1 - result['replay_agreement']:.2%} of steps")
     print(f"{len(tasks)} episodes in {time.time() - t0:.0f} s\n")
-    cols = ("step 1 done", "step 2 done", "success", "undone", "next lifted")
+    cols = ("step 1 done", "step 2 done", "success", "undone", "next lifted", "next reached")
     print("| task | plan | " + " | ".join(cols) + " |")
     print("| --- | --- |" + " ---: |" * len(cols))
     totals = np.zeros(len(cols), int)
@@ -107,18 +140,28 @@ def main(argv=None):
         rows = []
         for e in range(k * args.inits, (k + 1) * args.inits):
             h = int(horizon[e])
-            lift = None if second is None else obj_z[e, :h, second] - obj_z[e, 0, second]
-            rows.append(summarise(holds[e, :h], success[e, :h], lift, steps_clause))
+            lift = approach = None
+            if second is not None:
+                lift = obj[e, :h, second, 2] - obj[e, 0, second, 2]
+                approach = low_xy_distance(ee[e, :h], obj[e, :h, second])
+            offset = None if second is None else ee[e, :h, :2] - obj[e, :h, second, :2]
+            rows.append(summarise(holds[e, :h], success[e, :h], lift, steps_clause, approach, offset))
         counts = [sum(r["first_step"][0] >= 0 for r in rows), sum(r["first_step"][1] >= 0 for r in rows),
                   sum(r["success"] for r in rows), sum(r["undone"] for r in rows),
-                  sum(r["next_lifted"] for r in rows)]
+                  sum(r["next_lifted"] for r in rows), sum(r["next_reached"] for r in rows)]
         totals += counts
         name = env.suite.tasks[t].name
         result["tasks"][name] = {"plan": skills, "counts": dict(zip(cols, counts)), "episodes": rows}
-        shown = [str(c) if (i != 4 or second is not None) else "-" for i, c in enumerate(counts)]
+        shown = [str(c) if (i < 4 or second is not None) else "-" for i, c in enumerate(counts)]
         print(f"| {name} | {' → '.join(skills)} | " + " | ".join(shown) + " |")
     result["total"] = dict(zip(cols, (int(x) for x in totals)))
     print(f"| **all** ({len(tasks)}) | | " + " | ".join(f"**{c}**" for c in totals) + " |")
+    result["second_pick"] = second_pick_summary(result["tasks"])
+    sp = result["second_pick"]
+    print(f"\nsecond pick, after step 1 was done: {sp['attempts']} episodes, {sp['lifted']} lifted; of the "
+          f"{sp['not_lifted']} not lifted, {sp['reached']} reached the object (a failed grasp) and "
+          f"{sp['not_reached']} did not ({sp['never_low']} never came low near it; the others' closest low approach, "
+          f"median: {sp['not_reached_closest_mm_median']} mm)")
     if args.json:
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         with open(args.json, "w") as f:

@@ -328,6 +328,37 @@ def test_plan_progress_pairs_steps_with_clauses_and_flags_an_undone_step():
     success = holds.all(-1)
     r = plan_progress.summarise(holds, success, lift, [0, 1])
     assert r["first_step"] == [3, 8] and r["success"] and not r["undone"] and r["next_lifted"]
+    assert not r["next_reached"] and r["next_closest_mm"] is None  # no approach given
+
+
+def test_plan_progress_second_pick_reach_counts_only_after_step_one():
+    """The gripper's approach to the second object counts from the step the first step was done: a close
+    pass before it is not 'reached'; the summary splits unlifted second picks into grasps and aim errors."""
+    import numpy as np
+
+    sys.path.insert(0, ROOT)
+    from scripts import plan_progress
+    from scripts._bases import low_xy_distance
+
+    T = 10
+    ee = np.zeros((T, 3)); ee[:, 2] = 0.2  # high above the table
+    obj = np.zeros((T, 3)); obj[:, 0] = 0.1
+    ee[1] = [0.1, 0.0, 0.03]  # down at the object, before step 1
+    ee[6] = [0.13, 0.0, 0.03]  # down 3 cm beside it, after step 1
+    approach = low_xy_distance(ee, obj)
+    assert np.isinf(approach[0]) and approach[1] == 0.0 and np.isclose(approach[6], 0.03)
+    holds = np.zeros((T, 2), bool); holds[4:, 0] = True
+    r = plan_progress.summarise(holds, np.zeros(T, bool), np.zeros(T), [0, 1], approach, ee[:, :2] - obj[:, :2])
+    assert not r["next_reached"] and r["next_closest_mm"] == 30.0 and r["next_offset_mm"] == [30.0, 0.0]
+    ee[8] = [0.105, 0.0, 0.04]
+    r2 = plan_progress.summarise(holds, np.zeros(T, bool), np.zeros(T), [0, 1], low_xy_distance(ee, obj))
+    assert r2["next_reached"] and r2["next_closest_mm"] == 5.0
+    tasks = {"a": {"plan": ["pick_place", "pick_place"], "episodes": [r, r2, dict(r2, next_lifted=True)]},
+             "b": {"plan": ["press", "open"], "episodes": [r]}}
+    sp = plan_progress.second_pick_summary(tasks)
+    assert (sp["attempts"], sp["lifted"], sp["reached"], sp["not_reached"]) == (3, 1, 1, 1)
+    assert sp["not_reached_closest_mm_median"] == 30.0 and sp["never_low"] == 0
+    assert sp["near_miss_offset_mm"] == [[30.0, 0.0]]
 
 
 def test_plan_progress_refuses_a_suite_without_multi_step_tasks():
