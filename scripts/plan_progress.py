@@ -82,14 +82,13 @@ def second_pick_summary(tasks: dict) -> dict:
     rows = [r for v in tasks.values() if v["plan"][1] == "pick_place" for r in v["episodes"]
             if r["first_step"][0] >= 0]
     missed = [r for r in rows if not r["next_lifted"]]
-    far = [r["next_closest_mm"] for r in missed if not r["next_reached"] and r["next_closest_mm"] is not None]
+    far = [r for r in missed if not r["next_reached"] and r["next_closest_mm"] is not None]
     return {"attempts": len(rows), "lifted": len(rows) - len(missed), "not_lifted": len(missed),
             "reached": sum(r["next_reached"] for r in missed), "not_reached": sum(not r["next_reached"] for r in missed),
-            "not_reached_closest_mm_median": round(float(np.median(far)), 1) if far else None,
+            "not_reached_closest_mm_median": round(float(np.median([r["next_closest_mm"] for r in far])), 1) if far else None,
             # where the gripper came down, relative to the object, in the misses within 5 cm: a shared
             # direction is a bias of the policy's aim, a spread is imprecision
-            "near_miss_offset_mm": [r["next_offset_mm"] for r in missed if not r["next_reached"]
-                                    and r["next_closest_mm"] is not None and r["next_closest_mm"] <= NEAR_MISS_MM],
+            "near_miss_offset_mm": [r["next_offset_mm"] for r in far if r["next_closest_mm"] <= NEAR_MISS_MM],
             "never_low": sum(r["next_closest_mm"] is None for r in missed)}
 
 
@@ -140,11 +139,11 @@ def main(argv=None):
         rows = []
         for e in range(k * args.inits, (k + 1) * args.inits):
             h = int(horizon[e])
-            lift = approach = None
+            lift = approach = offset = None
             if second is not None:
                 lift = obj[e, :h, second, 2] - obj[e, 0, second, 2]
                 approach = low_xy_distance(ee[e, :h], obj[e, :h, second])
-            offset = None if second is None else ee[e, :h, :2] - obj[e, :h, second, :2]
+                offset = ee[e, :h, :2] - obj[e, :h, second, :2]
             rows.append(summarise(holds[e, :h], success[e, :h], lift, steps_clause, approach, offset))
         counts = [sum(r["first_step"][0] >= 0 for r in rows), sum(r["first_step"][1] >= 0 for r in rows),
                   sum(r["success"] for r in rows), sum(r["undone"] for r in rows),
