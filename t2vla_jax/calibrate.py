@@ -59,7 +59,8 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
 
 
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
-                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0, augment_px=2, object_aux=0.0, wrist_camera=False):
+                    deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0, augment_px=2, object_aux=0.0, wrist_camera=False,
+                    object_frame="world"):
     import jax
     import numpy as np
 
@@ -83,7 +84,8 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE). Every rule
         # asked for is evaluated on the same checkpoints (SFT does not depend on it), one evaluator each.
         rules = list(decodes) if spec["kind"] == "discrete" else [None]
-        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, keypoints=keypoints, object_aux=object_aux, **({"decode": r} if r else {})) for r in rules}
+        pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, keypoints=keypoints, object_aux=object_aux,
+                                 object_frame=object_frame, **({"decode": r} if r else {})) for r in rules}
         policies = {r: make_policy(c) for r, c in pcfgs.items()}
         policy = policies[rules[0]]
         stats = demos.action_stats(data)
@@ -106,7 +108,8 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             return stop_training(rates, spec["band"], len(curve) // len(evaluators)) or time.time() > deadline
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
-                  log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay, augment_px=augment_px)
+                  log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay, augment_px=augment_px,
+                  object_frame=object_frame)
         if not curve:
             continue
         best = _pick(curve, spec["band"])
@@ -162,7 +165,8 @@ def write_index(out: str) -> dict:
             "schedule_steps": meta.get("sft", {}).get("schedule_steps"),
             "per_task": meta["demos"]["per_task"],
             "image_size": meta.get("image_size", 32), "keypoints": meta["policy"].get("keypoints", 0),
-            "object_aux": meta["policy"].get("object_aux", 0.0), "wrist_camera": meta.get("wrist_camera", False),
+            "object_aux": meta["policy"].get("object_aux", 0.0),
+            "object_frame": meta["policy"].get("object_frame", "world"), "wrist_camera": meta.get("wrist_camera", False),
             # bases made before the option existed were trained with 2-pixel shifts
             "augment_px": meta.get("sft", {}).get("augment_px", 2),
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
@@ -176,6 +180,7 @@ def write_index(out: str) -> dict:
 
 
 def main(argv=None):
+    from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -193,6 +198,8 @@ def main(argv=None):
     p.add_argument("--object-aux", type=float, default=0.0,
                    help="weight of the auxiliary SFT loss predicting the plan step's object positions from the "
                         "backbone's features (0: off; policy.object_aux)")
+    p.add_argument("--object-frame", default="world", choices=list(OBJECT_FRAMES),
+                   help="frame of that target: world positions, or offsets from the gripper (policy.object_frame)")
     p.add_argument("--wrist-camera", action="store_true",
                    help="the policy also sees the gripper's downward camera (env.wrist_camera)")
     p.add_argument("--fewshot", type=int, default=5)
@@ -248,7 +255,7 @@ def main(argv=None):
                                        ema_decay=args.ema_decay, tag=args.tag, decodes=tuple(dict.fromkeys(args.decode)),
                                        image_size=args.image_size, keypoints=args.keypoints,
                                        augment_px=args.augment_px, object_aux=args.object_aux,
-                                       wrist_camera=args.wrist_camera,
+                                       wrist_camera=args.wrist_camera, object_frame=args.object_frame,
                                        deadline=deadline, log=log)
         write_index(args.out)
     print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")

@@ -45,6 +45,9 @@ class PolicyConfig:
     # SFT: weight of an auxiliary loss that predicts the plan step's object positions from the backbone's
     # features (0: off, no extra head; > 0 needs demos that record `objects`)
     object_aux: float = 0.0
+    # the frame of that target: "world" positions, or "gripper" offsets (object minus end-effector xyz);
+    # SFT only, so a base and a later config may differ in it
+    object_frame: str = "world"
 
 
 @dataclasses.dataclass
@@ -265,6 +268,7 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES
     from t2vla_jax.reward import KL_REDUCTIONS
     from t2vla_jax.policies.backbone import MAX_KEYPOINTS
+    from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
 
@@ -299,6 +303,7 @@ def validate(cfg: Config) -> Config:
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
     _int("policy.keypoints", p.keypoints, 0, MAX_KEYPOINTS)
     _float("policy.object_aux", p.object_aux, 0)
+    _choice("policy.object_frame", p.object_frame, OBJECT_FRAMES)
 
     d = cfg.demos
     _int("demos.per_task", d.per_task, 1, 1000)

@@ -188,21 +188,36 @@ def action_stats(data: dict) -> ActionStats:
     return ActionStats.from_json(data["meta"]["action_stats"])
 
 
-def object_norm(data: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Per-coordinate mean and std (6,) of ``objects`` over the valid steps (std floored at 1 cm), which
-    standardise the auxiliary target so its loss weight means the same in every suite."""
+# The frame of the auxiliary object target (policy.object_frame): "world" positions, or "gripper"
+# offsets (object minus end-effector xyz, proprio[:3]). An action is a gripper motion, so the offset is
+# what aiming needs; the world position leaves the subtraction to the action head.
+OBJECT_FRAMES = ("world", "gripper")
+
+
+def object_targets(objects, proprio, frame: str = "world"):
+    """The auxiliary target before standardising: (..., 2, 3) positions in ``frame`` (OBJECT_FRAMES)."""
+    if frame not in OBJECT_FRAMES:
+        raise ValueError(f"policy.object_frame must be one of {list(OBJECT_FRAMES)}, got {frame!r}")
+    return objects if frame == "world" else objects - proprio[..., None, :3]
+
+
+def object_norm(data: dict, frame: str = "world") -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate mean and std (6,) of the auxiliary target (``objects`` in ``frame``) over the valid
+    steps (std floored at 1 cm), which standardise it so its loss weight means the same in every suite."""
     if "objects" not in data:
         raise ValueError("policy.object_aux > 0 needs object positions, which this demonstration dataset "
                          "does not record (made before they were); regenerate it with the 'demos' stage")
     valid = np.arange(data["objects"].shape[1])[None] < data["length"][:, None]
-    flat = data["objects"][valid].reshape(-1, 6)
+    flat = object_targets(data["objects"], data["proprio"], frame)[valid].reshape(-1, 6)
     return flat.mean(0).astype(np.float32), np.maximum(flat.std(0), 0.01).astype(np.float32)
 
 
-def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: int, objects_norm=None) -> dict:
+def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: int, objects_norm=None,
+                 object_frame: str = "world") -> dict:
     """A jittable SFT batch: uniform valid (episode, step) pairs; the observation at that step and the
     normalised action chunk that follows (past the episode's end, the last action is repeated). With
-    ``objects_norm`` (mean, std), also the standardised positions (B, 6) of the plan step's objects."""
+    ``objects_norm`` (mean, std), also the standardised positions (B, 6) of the plan step's objects, in
+    ``object_frame`` (OBJECT_FRAMES)."""
     k_e, k_t = jax.random.split(rng)
     n = dev["length"].shape[0]
     e = jax.random.randint(k_e, (batch_size,), 0, n)
@@ -215,8 +230,9 @@ def sample_batch(dev: dict, stats: ActionStats, rng, batch_size: int, horizon: i
         obs["wrist_image"] = dev["wrist_image"][e, t]
     batch = {"obs": obs, "actions": stats.normalize(actions)}
     if objects_norm is not None:
-        batch["objects"] = (dev["objects"][e, t].reshape(batch_size, 6) - objects_norm[0]) / objects_norm[1]
+        target = object_targets(dev["objects"][e, t], obs["proprio"], object_frame)
+        batch["objects"] = (target.reshape(batch_size, 6) - objects_norm[0]) / objects_norm[1]
     return batch
 
 
-__all__ = ["generate", "save", "load", "subset", "action_stats", "object_norm", "sample_batch", "FORMAT"]
+__all__ = ["generate", "save", "load", "subset", "action_stats", "object_norm", "object_targets", "OBJECT_FRAMES", "sample_batch", "FORMAT"]

@@ -51,13 +51,13 @@ def shift_augment(images, rng, pad: int = 2):
 
 
 def make_sft_step(policy, optimizer, stats, batch_size: int, augment_px: int = 2, ema_decay: float = 0.0,
-                  objects_norm=None):
+                  objects_norm=None, object_frame: str = "world"):
     def loss_fn(params, batch):
         return policy.sft_loss(params, batch)
 
     def one(state: SFTState, dev):
         rng, k_batch, k_aug, k_loss = jax.random.split(state.rng, 4)
-        batch = demos_lib.sample_batch(dev, stats, k_batch, batch_size, policy.horizon, objects_norm)
+        batch = demos_lib.sample_batch(dev, stats, k_batch, batch_size, policy.horizon, objects_norm, object_frame)
         if augment_px:
             batch["obs"]["image"] = shift_augment(batch["obs"]["image"], k_aug, augment_px)
         batch["rng"] = k_loss
@@ -72,19 +72,21 @@ def make_sft_step(policy, optimizer, stats, batch_size: int, augment_px: int = 2
 
 def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_decay: float, warmup: int,
           log_every: int, seed: int, augment_px: int = 2, on_log=None, on_params=None, params=None,
-          ema_decay: float = 0.0):
+          ema_decay: float = 0.0, object_frame: str = "world"):
     """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)). With
     ``ema_decay`` > 0 the returned (and ``on_params``') weights are the moving average of the weights.
 
     ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress);
     ``on_params(step, params)`` too, and training stops early if it returns True (calibration).
+    ``object_frame``: the frame of the auxiliary object target, when the policy has one
+    (demos.OBJECT_FRAMES; policy.object_frame).
     ``augment_px``: random image shifts of up to that many pixels (0: none). A shift moves every object
     in the image while the proprio (the gripper's true position) stays, so it blurs where an object is
     relative to the gripper by about as many pixels (docs/RESULTS.md, "The shift augmentation").
     """
     stats = demos_lib.action_stats(data)
     # The auxiliary object-position loss (policy.object_aux > 0) needs the dataset's object positions.
-    objects_norm = demos_lib.object_norm(data) if getattr(policy, "object_aux", 0.0) > 0 else None
+    objects_norm = demos_lib.object_norm(data, object_frame) if getattr(policy, "object_aux", 0.0) > 0 else None
     keys = ("image", "proprio", "instruction", "action", "length") + (("objects",) if objects_norm is not None else ())
     keys += ("wrist_image",) if "wrist_image" in data else ()
     dev = {k: jnp.asarray(data[k]) for k in keys}
@@ -102,7 +104,7 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0), params if ema_decay > 0 else None)
     if not isinstance(augment_px, int) or isinstance(augment_px, bool) or augment_px < 0:
         raise ValueError(f"augment_px must be an integer >= 0 (0 = no shift augmentation), got {augment_px!r}")
-    one = make_sft_step(policy, optimizer, stats, batch_size, augment_px, ema_decay, objects_norm)
+    one = make_sft_step(policy, optimizer, stats, batch_size, augment_px, ema_decay, objects_norm, object_frame)
 
     @functools.partial(jax.jit, static_argnums=2)
     def block(state, dev, length):

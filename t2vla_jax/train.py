@@ -111,7 +111,8 @@ def run_sft(cfg, data=None):
 
     params, losses = sft.train(policy, data, steps=s.steps, batch_size=s.batch_size, lr=s.lr,
                                weight_decay=s.weight_decay, warmup=s.warmup, log_every=s.log_every,
-                               seed=cfg.seed, on_log=on_log, ema_decay=s.ema_decay, augment_px=s.augment_px)
+                               seed=cfg.seed, on_log=on_log, ema_decay=s.ema_decay, augment_px=s.augment_px,
+                               object_frame=cfg.policy.object_frame)
     bar.close()
     log.close()
     meta = {"policy": cfg.to_dict()["policy"], "action_stats": data["meta"]["action_stats"],
@@ -139,8 +140,8 @@ def check_base_matches(cfg, meta: dict):
     want = cfg.to_dict()["policy"]
     diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
     # Fields that do not change the parameters may differ (the flow noise level used for RL, the
-    # discrete greedy decoding rule used for evaluation).
-    diff = {k: v for k, v in diff.items() if k not in ("noise_level", "decode", "decode_sigma")}
+    # discrete greedy decoding rule used for evaluation, the frame of the SFT-only object target).
+    diff = {k: v for k, v in diff.items() if k not in ("noise_level", "decode", "decode_sigma", "object_frame")}
     if diff:
         raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
                          f"(field: (base, config)): {diff}")

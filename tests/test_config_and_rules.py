@@ -47,6 +47,8 @@ def test_base_check_names_the_mismatch_and_fills_unrecorded_fields():
         check_base_matches(cfg, {**old, "wrist_camera": True})
     with pytest.raises(ValueError, match=r"'object_aux': \(1.0, 0.0\)"):
         check_base_matches(cfg, {**old, "policy": {**old["policy"], "object_aux": 1.0}})
+    # the object target's frame is SFT-only: a config may name another one than its base
+    check_base_matches(cfg, {**old, "policy": {**old["policy"], "object_frame": "gripper"}})
 
 
 @pytest.mark.parametrize("override, field, allowed", [
@@ -55,6 +57,7 @@ def test_base_check_names_the_mismatch_and_fills_unrecorded_fields():
     ("stage=train", "stage", "pipeline"),
     ("env.suite=libero", "env.suite", "spatial"),
     ("reward.fusion=mean", "reward.fusion", "minmax"),
+    ("policy.object_frame=camera", "policy.object_frame", "gripper"),
     ("env.tasks=[fly]", "env.tasks", "press_button"),
 ])
 def test_bad_choice_names_field_and_allowed_values(override, field, allowed):

@@ -79,6 +79,13 @@ def test_demos_record_the_plan_steps_objects(data):
         demos.object_norm(old)
     mean, std = demos.object_norm(data)
     assert mean.shape == std.shape == (6,) and np.all(std >= 0.01)
+    # the gripper frame is the object's offset from the end effector (proprio[:3]) at the same step
+    rel = demos.object_targets(data["objects"], data["proprio"], "gripper")
+    np.testing.assert_allclose(rel[..., 1, :] + data["proprio"][..., :3], data["objects"][..., 1, :], atol=1e-6)
+    rel_mean, rel_std = demos.object_norm(data, "gripper")
+    assert not np.allclose(rel_mean, mean) and np.all(rel_std >= 0.01)
+    with pytest.raises(ValueError, match=r"policy.object_frame must be one of \['world', 'gripper'\]"):
+        demos.object_targets(data["objects"], data["proprio"], "camera")
 
 
 def test_wrist_camera_demos_and_sft_with_object_aux():
@@ -104,6 +111,25 @@ def test_sample_batch_shapes(data):
     b = jax.jit(lambda k: demos.sample_batch(dev, stats, k, 16, 8))(jax.random.PRNGKey(0))
     assert b["actions"].shape == (16, 8, 7) and b["obs"]["image"].shape == (16, 32, 32, 3)
     assert float(jnp.max(jnp.abs(b["actions"]))) <= 1.0
+
+
+@pytest.mark.parametrize("frame", ["world", "gripper"])
+def test_sample_batch_object_target_undoes_to_the_world_position(data, frame):
+    """The standardised target, unstandardised (and, in the gripper frame, added to the sampled step's
+    proprio xyz), is the plan step's object position that the batch's observation was taken with."""
+    stats = demos.action_stats(data)
+    dev = {k: jnp.asarray(data[k]) for k in ("image", "proprio", "instruction", "action", "length", "objects")}
+    norm = demos.object_norm(data, frame)
+    b = demos.sample_batch(dev, stats, jax.random.PRNGKey(1), 32, 8, norm, frame)
+    pos = np.asarray(b["objects"]).reshape(32, 2, 3) * norm[1].reshape(2, 3) + norm[0].reshape(2, 3)
+    if frame == "gripper":
+        pos = pos + np.asarray(b["obs"]["proprio"])[:, None, :3]
+    # each row must be one recorded (episode, step) of the objects whose proprio is the batch's
+    flat = data["objects"].reshape(-1, 2, 3)
+    prop = data["proprio"].reshape(-1, data["proprio"].shape[-1])
+    for p_obs, p_pos in zip(np.asarray(b["obs"]["proprio"]), pos):
+        rows = np.flatnonzero(np.all(np.isclose(prop, p_obs, atol=1e-6), axis=1))
+        assert rows.size and np.any(np.all(np.isclose(flat[rows], p_pos, atol=1e-4), axis=(1, 2)))
 
 
 def test_sft_overfits_one_demonstration(data):
