@@ -74,7 +74,7 @@ def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None
 
 def test_write_index_reads_every_base_folder(tmp_path):
     _fake_base(tmp_path / "spatial_discrete_full", "spatial", "discrete_full", 0.852, 5000, [0.9, 1.0],
-               {"kind": "discrete", "decode": "mean"}, schedule_steps=6000)
+               {"kind": "discrete", "decode": "mean", "size": "base"}, schedule_steps=6000)
     _fake_base(tmp_path / "object_discrete_full", "object", "discrete_full", 0.4, 1000)  # before the pace option
     _fake_base(tmp_path / "goal_flow_fewshot", "goal", "flow_fewshot", 0.5, 1000)
     os.makedirs(tmp_path / "not_a_base")
@@ -87,6 +87,8 @@ def test_write_index_reads_every_base_folder(tmp_path):
     assert index["spatial"]["discrete_full"]["decode"] == "mean"
     assert index["object"]["discrete_full"]["decode"] == "argmax"
     assert index["goal"]["flow_fewshot"]["decode"] is None
+    # the backbone size, where the base records it
+    assert (index["spatial"]["discrete_full"]["size"], index["object"]["discrete_full"]["size"]) == ("base", None)
     assert index["spatial"]["discrete_full"]["speed_range"] == [0.9, 1.0]
     assert index["object"]["discrete_full"]["speed_range"] == [0.55, 1.0]
     assert index["object"]["discrete_full"]["steps"] == 1000
