@@ -90,7 +90,8 @@ def test_demos_record_the_plan_steps_objects(data):
 
 def test_wrist_camera_demos_and_sft_with_object_aux():
     """With env.wrist_camera the demos record the wrist view, SFT feeds it to the policy (its own
-    encoder), and the auxiliary object loss trains from the recorded positions."""
+    encoder), and the auxiliary object loss trains from the recorded positions (here in the gripper
+    frame, policy.object_frame)."""
     from envs.env import observation_spec
 
     wenv = make_suite("goal", tasks=["press_button"], wrist_camera=True)[0]
@@ -99,7 +100,7 @@ def test_wrist_camera_demos_and_sft_with_object_aux():
     assert not np.array_equal(wdata["wrist_image"], wdata["image"])
     policy = make_policy(load_config(None, ["policy.object_aux=1.0"]).policy)
     params, losses = sft.train(policy, wdata, steps=4, batch_size=8, lr=1e-3, weight_decay=0.0, warmup=1,
-                               log_every=4, seed=0)
+                               log_every=4, seed=0, object_frame="gripper")
     assert np.all(np.isfinite(losses)) and "wrist_encoder" in params["params"]["Backbone_0"]
     like = policy.init(jax.random.PRNGKey(0), observation_spec(32, wrist_camera=True))
     assert jax.tree_util.tree_structure(like) == jax.tree_util.tree_structure(params)
