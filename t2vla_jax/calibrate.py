@@ -180,6 +180,7 @@ def write_index(out: str) -> dict:
 
 
 def main(argv=None):
+    from t2vla_jax.config import POLICY_SIZES
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
 
@@ -188,7 +189,8 @@ def main(argv=None):
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
     p.add_argument("--out", default="bases")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", default="small")
+    p.add_argument("--size", default="small", choices=list(POLICY_SIZES),
+                   help="backbone size (policy.size): small 0.55 M parameters, base 5.2 M (long's full base)")
     p.add_argument("--image-size", type=int, default=32,
                    help="camera images' side in pixels (the policy sees the scene only through them)")
     p.add_argument("--keypoints", type=int, default=0,

@@ -251,11 +251,16 @@ def test_null_decode_takes_the_bases_rule(tmp_path):
     assert resolve_decode(load_config(None, ["stage=pipeline"])) == "argmax"
 
 
-def test_calibrate_refuses_a_bad_image_size_before_any_work(tmp_path):
+def test_calibrate_refuses_a_bad_image_size_size_or_frame_before_any_work(tmp_path):
     out = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", "--image-size", "4", "--out", str(tmp_path / "c")],
                          capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 2 and "--image-size" in out.stderr and "8..256" in out.stderr
     assert not (tmp_path / "c").exists()
+    for flag, bad, allowed in (("--size", "huge", "'base'"), ("--object-frame", "camera", "'gripper'")):
+        out = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", flag, bad, "--out", str(tmp_path / "c")],
+                             capture_output=True, text=True, cwd=ROOT)
+        assert out.returncode == 2 and flag in out.stderr and allowed in out.stderr
+        assert not (tmp_path / "c").exists()
 
 
 def test_policy_codec_is_what_a_discrete_base_can_emit():
