@@ -51,6 +51,18 @@ def stop_training(successes, band: tuple[float, float], n_evals: int) -> bool:
     return inside or (all(s > hi for s in successes) and n_evals >= 2)
 
 
+def stop_reason(successes, band: tuple[float, float], n_evals: int, step: int, max_steps: int,
+                now: float, deadline: float) -> str | None:
+    """Why a regime's SFT stops after this evaluation: "band" (``stop_training``), "budget" (past the
+    deadline before the schedule's end), or None (go on; at the schedule's end the caller records
+    "schedule"). Recorded in calibration.json, so a base cut by the time budget says so."""
+    if stop_training(successes, band, n_evals):
+        return "band"
+    if now > deadline and step < max_steps:
+        return "budget"
+    return None
+
+
 def paired_counts(per_episode: dict, chosen: str) -> dict:
     """Episodes each other rule wins and loses against the chosen rule, on the same checkpoint and states."""
     ref = per_episode[chosen]
@@ -91,9 +103,10 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         stats = demos.action_stats(data)
         evaluators = {r: evaluate.make_evaluator(env, p, stats, n_inits=inits) for r, p in policies.items()}
         curve = []
+        stopped = {"why": "schedule"}
         t1 = time.time()
 
-        def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluators=evaluators):
+        def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluators=evaluators, stopped=stopped):
             host = jax.tree_util.tree_map(np.asarray, params)
             rates = []
             for rule, evaluator in evaluators.items():
@@ -104,8 +117,12 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
                 curve.append({**entry, "params": host, "per_episode": success})
                 rates.append(float(success.mean()))
             by_rule = ", ".join(f"{r} {v:.3f}" if r else f"{v:.3f}" for r, v in zip(evaluators, rates))
-            log(f"{suite}/{name}: {step} steps, success {by_rule} ({time.time() - t1:.0f} s)")
-            return stop_training(rates, spec["band"], len(curve) // len(evaluators)) or time.time() > deadline
+            why = stop_reason(rates, spec["band"], len(curve) // len(evaluators), step, max_steps, time.time(), deadline)
+            log(f"{suite}/{name}: {step} steps, success {by_rule} ({time.time() - t1:.0f} s)"
+                + (f"; stopped: {why}" if why else ""))
+            if why:
+                stopped["why"] = why
+            return why is not None
 
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
                   log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay, augment_px=augment_px,
@@ -132,7 +149,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         with open(os.path.join(path, "eval.md"), "w") as f:
             f.write(evaluate.markdown_table(summary, f"{suite} {name} ({best['steps']} SFT steps)") + "\n")
         calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode")} for c in curve]
-        record = {"chosen_steps": best["steps"], "curve": calib, "band": spec["band"]}
+        record = {"chosen_steps": best["steps"], "curve": calib, "band": spec["band"], "stopped": stopped["why"]}
         if len(rules) > 1:
             record["chosen_decode"] = rule
             at_best = {c["decode"]: c["per_episode"] for c in curve if c["steps"] == best["steps"]}
@@ -173,6 +190,8 @@ def write_index(out: str) -> dict:
             "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],
             # bases made before the decoding option existed were evaluated by argmax
             "decode": (meta["policy"].get("decode", "argmax") if meta["policy"]["kind"] == "discrete" else None),
+            # why SFT stopped (band, budget, schedule); null for bases made before it was recorded
+            "stopped": calib.get("stopped"),
             "curve": calib["curve"]}
     with open(os.path.join(out, "bases.json"), "w") as f:
         json.dump(index, f, indent=1)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from t2vla_jax.calibrate import _pick, paired_counts, stop_training, write_index
+from t2vla_jax.calibrate import _pick, paired_counts, stop_reason, stop_training, write_index
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -41,6 +41,17 @@ def test_stop_training(success, n_evals, stop):
 ])
 def test_stop_training_over_several_decoding_rules(rates, n_evals, stop):
     assert stop_training(rates, (0.8, 0.92), n_evals) is stop
+
+
+@pytest.mark.parametrize("success, step, now, why", [
+    (0.85, 3000, 0.0, "band"),      # inside the band: stop, whatever the clock says
+    (0.85, 3000, 99.0, "band"),
+    (0.50, 3000, 99.0, "budget"),   # past the deadline before the schedule's end
+    (0.50, 3000, 0.0, None),        # go on
+    (0.50, 12000, 99.0, None),      # the schedule is done: the caller records "schedule"
+])
+def test_stop_reason_says_whether_the_budget_cut_the_run(success, step, now, why):
+    assert stop_reason([success], (0.8, 0.92), 2, step, 12000, now, deadline=10.0) == why
 
 
 def test_pick_over_rules_keeps_the_earliest_checkpoint_any_rule_puts_in_band():
@@ -87,6 +98,8 @@ def test_write_index_reads_every_base_folder(tmp_path):
     assert index["spatial"]["discrete_full"]["decode"] == "mean"
     assert index["object"]["discrete_full"]["decode"] == "argmax"
     assert index["goal"]["flow_fewshot"]["decode"] is None
+    # why SFT stopped, where the base records it
+    assert index["spatial"]["discrete_full"]["stopped"] is None
     # the backbone size, where the base records it
     assert (index["spatial"]["discrete_full"]["size"], index["object"]["discrete_full"]["size"]) == ("base", None)
     assert index["spatial"]["discrete_full"]["speed_range"] == [0.9, 1.0]
