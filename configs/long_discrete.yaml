@@ -1,10 +1,10 @@
 # T²VLA on the long suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
-# The base (59.2% at 6000 steps, below the 80-92% band; docs/RESULTS.md) is the larger backbone (size
+# The base (63.8% at 6000 steps, below the 80-92% band; docs/RESULTS.md) is the larger backbone (size
 # base), sees the wrist camera too, was trained with the auxiliary object-position loss (weight 0.3), and
-# comes from (H100, session 12; that run was cut by its time budget after the 6000-step evaluation):
+# comes from (H100, session 13; that run was cut by its time budget after the 9000-step evaluation):
 # python -m t2vla_jax.calibrate --suites long --regimes discrete_full --size base --decode mean --max-steps 12000 \
-#     --eval-every 3000 --wrist-camera --lr 6e-4 --ema-decay 0.999 --object-aux 0.3 --out bases
+#     --eval-every 3000 --wrist-camera --lr 6e-4 --ema-decay 0.999 --object-aux 0.3 --seed 1 --out bases
 stage: ttrl
 run_dir: runs/long_discrete
 env: {suite: long, wrist_camera: true}
