@@ -181,6 +181,8 @@ def write_index(out: str) -> dict:
             # bases made before it was recorded say null: see docs/RESULTS.md for their commands
             "schedule_steps": meta.get("sft", {}).get("schedule_steps"),
             "per_task": meta["demos"]["per_task"], "size": meta["policy"].get("size"),
+            # calibrate's --seed, which seeds the demonstrations and SFT alike (the shipped bases differ)
+            "seed": meta["demos"].get("seed"),
             "image_size": meta.get("image_size", 32), "keypoints": meta["policy"].get("keypoints", 0),
             "object_aux": meta["policy"].get("object_aux", 0.0),
             "object_frame": meta["policy"].get("object_frame", "world"), "wrist_camera": meta.get("wrist_camera", False),

@@ -68,9 +68,9 @@ def test_paired_counts_against_the_chosen_rule():
     assert paired_counts({"argmax": argmax, "mean": mean}, "mean") == {"argmax": {"won": 1, "lost": 2}}
 
 
-def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None, schedule_steps=None):
+def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None, schedule_steps=None, seed=0):
     os.makedirs(folder)
-    demos = {"per_task": 50, "seed": 0, "episodes": 500}
+    demos = {"per_task": 50, "seed": seed, "episodes": 500}
     if speed_range is not None:
         demos["speed_range"] = speed_range
     policy = policy or {"kind": regime.split("_")[0]}
@@ -85,7 +85,7 @@ def _fake_base(folder, suite, regime, rate, steps, speed_range=None, policy=None
 
 def test_write_index_reads_every_base_folder(tmp_path):
     _fake_base(tmp_path / "spatial_discrete_full", "spatial", "discrete_full", 0.852, 5000, [0.9, 1.0],
-               {"kind": "discrete", "decode": "mean", "size": "base"}, schedule_steps=6000)
+               {"kind": "discrete", "decode": "mean", "size": "base"}, schedule_steps=6000, seed=2)
     _fake_base(tmp_path / "object_discrete_full", "object", "discrete_full", 0.4, 1000)  # before the pace option
     _fake_base(tmp_path / "goal_flow_fewshot", "goal", "flow_fewshot", 0.5, 1000)
     os.makedirs(tmp_path / "not_a_base")
@@ -102,6 +102,8 @@ def test_write_index_reads_every_base_folder(tmp_path):
     assert index["spatial"]["discrete_full"]["stopped"] is None
     # the backbone size, where the base records it
     assert (index["spatial"]["discrete_full"]["size"], index["object"]["discrete_full"]["size"]) == ("base", None)
+    # the seed each base was made with (calibrate's --seed)
+    assert (index["spatial"]["discrete_full"]["seed"], index["object"]["discrete_full"]["seed"]) == (2, 0)
     assert index["spatial"]["discrete_full"]["speed_range"] == [0.9, 1.0]
     assert index["object"]["discrete_full"]["speed_range"] == [0.55, 1.0]
     assert index["object"]["discrete_full"]["steps"] == 1000
