@@ -211,7 +211,7 @@ def main(argv=None):
     p.add_argument("--out", default="bases")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", default="small", choices=list(POLICY_SIZES),
-                   help="backbone size (policy.size): small 0.55 M parameters, base 5.2 M (long's full base)")
+                   help="backbone size (policy.size): small 0.55 M parameters, base 5.2 M (long's full and 1-shot bases)")
     p.add_argument("--image-size", type=int, default=32,
                    help="camera images' side in pixels (the policy sees the scene only through them)")
     p.add_argument("--keypoints", type=int, default=0,
