@@ -12,6 +12,7 @@ Every row is evaluated on the same fixed states, so rows can be compared episode
 keeps each row's per-episode successes; ``paired`` counts the episodes one rule wins and the other loses).
 """
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -42,7 +43,7 @@ def main(argv=None):
     p.add_argument("--checkpoint", default=None, metavar="RUN_DIR:EPOCH",
                    help="evaluate the policy of a test-time RL run's checkpoint (started from --base) instead")
     p.add_argument("--execute", type=int, nargs="+", default=[None],
-                   help="actions of each chunk executed before re-planning, one row per value (default: the whole chunk)")
+                   help="actions of each chunk executed before re-planning, one row per value (default: the base's own rule)")
     p.add_argument("--seeds", type=int, default=1, help="sampling seeds per temperature")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -85,7 +86,9 @@ def main(argv=None):
             success = np.asarray(evaluate.make_evaluator(env, rule_policy, stats, execute=k, **kw)(params)[0])
             record(label("greedy" if rule is None else f"greedy {rule}", k), success, time.time() - t0)
     for k in args.execute:
-        sampler = evaluate.make_evaluator(env, policy, stats, sample=True, execute=k, **kw)  # compiles on first call
+        # sampling runs the policy's own execution rule (its log-probs cover the executed actions)
+        k_policy = policy if k is None else dataclasses.replace(policy, execute=k)
+        sampler = evaluate.make_evaluator(env, k_policy, stats, sample=True, **kw)  # compiles on first call
         for temperature in args.temperatures:
             for seed in range(args.seeds):
                 t0 = time.time()

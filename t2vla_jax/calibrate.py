@@ -70,9 +70,16 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
             for rule, ep in per_episode.items() if rule != chosen}
 
 
+def rule_label(rule) -> str:
+    """(decode, execute) -> "mean", "mean exec 4", "exec 4" (flow) or "" (flow, whole chunks): the keys of
+    the log lines and of ``paired_vs_chosen`` (one decoding rule alone keeps its bare name, as before)."""
+    decode, k = rule
+    return " ".join(x for x in (decode or "", f"exec {k}" if k is not None else "") if x)
+
+
 def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range, size, fewshot, max_steps, eval_every, batch_size, lr, inits,
                     deadline, log, ema_decay=0.0, tag="", decodes=("argmax",), image_size=32, keypoints=0, augment_px=2, object_aux=0.0, wrist_camera=False,
-                    object_frame="world"):
+                    object_frame="world", executes=(None,), flow_expert="mlp"):
     import jax
     import numpy as np
 
@@ -93,11 +100,15 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         spec = REGIMES[name]
         per_task = min(spec["per_task"] or fewshot, full_demos)
         data = demos.subset(full, per_task)
-        # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE). Every rule
-        # asked for is evaluated on the same checkpoints (SFT does not depend on it), one evaluator each.
-        rules = list(decodes) if spec["kind"] == "discrete" else [None]
+        # The greedy decoding rule is the discrete policy's; the flow policy has one (the ODE). Every rule,
+        # and every number of actions executed per chunk, asked for is evaluated on the same checkpoints
+        # (SFT does not depend on them), one evaluator each; a rule is the pair (decode, execute).
+        decode_rules = list(decodes) if spec["kind"] == "discrete" else [None]
+        rules = [(d, k) for k in executes for d in decode_rules]
         pcfgs = {r: PolicyConfig(kind=spec["kind"], size=size, keypoints=keypoints, object_aux=object_aux,
-                                 object_frame=object_frame, **({"decode": r} if r else {})) for r in rules}
+                                 object_frame=object_frame, execute=r[1], **({"decode": r[0]} if r[0] else {}),
+                                 **({"flow_expert": flow_expert} if spec["kind"] == "flow" else {}))
+                 for r in rules}
         policies = {r: make_policy(c) for r, c in pcfgs.items()}
         policy = policies[rules[0]]
         stats = demos.action_stats(data)
@@ -109,14 +120,16 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         def on_params(step, params, name=name, spec=spec, curve=curve, t1=t1, evaluators=evaluators, stopped=stopped):
             host = jax.tree_util.tree_map(np.asarray, params)
             rates = []
-            for rule, evaluator in evaluators.items():
+            for (rule, k), evaluator in evaluators.items():
                 success = np.asarray(evaluator(params)[0])
                 entry = {"steps": step, "success": float(success.mean())}
                 if rule is not None:
                     entry["decode"] = rule
+                if k is not None:
+                    entry["execute"] = k
                 curve.append({**entry, "params": host, "per_episode": success})
                 rates.append(float(success.mean()))
-            by_rule = ", ".join(f"{r} {v:.3f}" if r else f"{v:.3f}" for r, v in zip(evaluators, rates))
+            by_rule = ", ".join(f"{rule_label(r)} {v:.3f}".lstrip() for r, v in zip(evaluators, rates))
             why = stop_reason(rates, spec["band"], len(curve) // len(evaluators), step, max_steps, time.time(), deadline)
             log(f"{suite}/{name}: {step} steps, success {by_rule} ({time.time() - t1:.0f} s)"
                 + (f"; stopped: {why}" if why else ""))
@@ -131,7 +144,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             continue
         best = _pick(curve, spec["band"])
         summary = evaluate.summarize(best["per_episode"], list(env.suite.task_names), inits, suite)
-        rule = best.get("decode")
+        rule = (best.get("decode"), best.get("execute"))
         meta = {"policy": vars(pcfgs[rule]), "action_stats": stats.to_json(), "suite": suite,
                 "tasks": list(env.suite.task_names), "image_size": env.image_size,
                 "wrist_camera": env.wrist_camera,
@@ -150,14 +163,18 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
             f.write(evaluate.markdown_table(summary, f"{suite} {name} ({best['steps']} SFT steps)") + "\n")
         calib = [{k: v for k, v in c.items() if k not in ("params", "per_episode")} for c in curve]
         record = {"chosen_steps": best["steps"], "curve": calib, "band": spec["band"], "stopped": stopped["why"]}
+        if len(decode_rules) > 1:
+            record["chosen_decode"] = rule[0]
+        if len(executes) > 1:
+            record["chosen_execute"] = rule[1]
         if len(rules) > 1:
-            record["chosen_decode"] = rule
-            at_best = {c["decode"]: c["per_episode"] for c in curve if c["steps"] == best["steps"]}
-            record["paired_vs_chosen"] = paired_counts(at_best, rule)
+            at_best = {rule_label((c.get("decode"), c.get("execute"))): c["per_episode"]
+                       for c in curve if c["steps"] == best["steps"]}
+            record["paired_vs_chosen"] = paired_counts(at_best, rule_label(rule))
         with open(os.path.join(path, "calibration.json"), "w") as f:
             json.dump(record, f, indent=1)
         results[name] = {"steps": best["steps"], "success": best["success"], "ci95": summary["overall"]["ci95"],
-                         "per_task": per_task, "curve": calib, "decode": rule}
+                         "per_task": per_task, "curve": calib, "decode": rule_label(rule) or None}
         jax.clear_caches()
     return results
 
@@ -185,13 +202,16 @@ def write_index(out: str) -> dict:
             "seed": meta["demos"].get("seed"),
             "image_size": meta.get("image_size", 32), "keypoints": meta["policy"].get("keypoints", 0),
             "object_aux": meta["policy"].get("object_aux", 0.0),
-            "object_frame": meta["policy"].get("object_frame", "world"), "wrist_camera": meta.get("wrist_camera", False),
+            "object_frame": meta["policy"].get("object_frame", "world"),
+            "flow_expert": meta["policy"].get("flow_expert", "mlp") if meta["policy"]["kind"] == "flow" else None, "wrist_camera": meta.get("wrist_camera", False),
             # bases made before the option existed were trained with 2-pixel shifts
             "augment_px": meta.get("sft", {}).get("augment_px", 2),
             # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
             "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],
             # bases made before the decoding option existed were evaluated by argmax
             "decode": (meta["policy"].get("decode", "argmax") if meta["policy"]["kind"] == "discrete" else None),
+            # actions executed per chunk (bases made before the option existed execute the whole chunk)
+            "execute": meta["policy"].get("execute") or meta["policy"].get("horizon", 8),
             # why SFT stopped (band, budget, schedule); null for bases made before it was recorded
             "stopped": calib.get("stopped"),
             "curve": calib["curve"]}
@@ -204,6 +224,7 @@ def main(argv=None):
     from t2vla_jax.config import POLICY_SIZES
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
+    from t2vla_jax.policies.flow import FLOW_EXPERTS
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suites", nargs="+", default=["spatial", "object", "goal", "long"])
@@ -242,6 +263,13 @@ def main(argv=None):
                    help="greedy decoding rule(s) of the discrete regimes; with several, each checkpoint is evaluated "
                         "under each and the first (steps, rule) inside the band is kept (mean lifted spatial's "
                         "full base 68%% -> 85%%)")
+    p.add_argument("--execute", type=int, nargs="+", default=None, metavar="K",
+                   help="actions of each chunk executed before re-planning (policy.execute, 1..8; default: the "
+                        "whole chunk); with several, each checkpoint is evaluated under each, like --decode, and "
+                        "the kept base records its rule (4 of 8 lifted long's full base 66.2%% -> 71.6%% on the CPU)")
+    p.add_argument("--flow-expert", default="mlp", choices=list(FLOW_EXPERTS),
+                   help="the flow policy's velocity network (policy.flow_expert): per-step mlp, or a pi0-style "
+                        "transformer action expert attending to every backbone token")
     p.add_argument("--tag", default="", help="suffix of the base folders (OUT/<suite>_<regime><tag>)")
     p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
     args = p.parse_args(argv)
@@ -255,6 +283,13 @@ def main(argv=None):
         p.error(f"--object-aux must be >= 0 (0: off), got {args.object_aux}")
     if not 0 <= args.keypoints <= MAX_KEYPOINTS:
         p.error(f"--keypoints must be in 0..{MAX_KEYPOINTS}, got {args.keypoints}")
+    from t2vla_jax.policies.base import check_execute
+
+    for k in args.execute or []:
+        try:
+            check_execute(k, 8)
+        except ValueError as e:
+            p.error(f"--execute: {e}")
     os.makedirs(args.out, exist_ok=True)
     deadline = time.time() + args.budget_s
     log_path = os.path.join(args.out, "calibration.log")
@@ -279,12 +314,14 @@ def main(argv=None):
                                        image_size=args.image_size, keypoints=args.keypoints,
                                        augment_px=args.augment_px, object_aux=args.object_aux,
                                        wrist_camera=args.wrist_camera, object_frame=args.object_frame,
+                                       executes=tuple(dict.fromkeys(args.execute or [None])),
+                                       flow_expert=args.flow_expert,
                                        deadline=deadline, log=log)
         write_index(args.out)
-    print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'decode':>7} {'success':>8}  95% CI")
+    print(f"\n{'suite':8} {'regime':15} {'demos/task':>10} {'SFT steps':>9} {'rule':>12} {'success':>8}  95% CI")
     for suite, res in table.items():
         for name, r in res.items():
-            print(f"{suite:8} {name:15} {r['per_task']:10d} {r['steps']:9d} {r['decode'] or '-':>7} "
+            print(f"{suite:8} {name:15} {r['per_task']:10d} {r['steps']:9d} {r['decode'] or '-':>12} "
                   f"{100 * r['success']:7.1f}%  [{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]")
 
 

@@ -41,6 +41,9 @@ class PolicyConfig:
     decode_sigma: float = 2.0  # discrete only: smoothing width in bins for decode=smoothed
     denoise_steps: int = 5  # flow only
     noise_level: float = 0.5  # flow only: a in sigma_t = a * sqrt(t / (1 - t))
+    # flow only: the velocity network, "mlp" (per action step, on its query feature) or "transformer"
+    # (pi0-style action expert: the noisy actions attend to each other and to every backbone token)
+    flow_expert: str = "mlp"
     keypoints: int = 0  # spatial-softmax keypoint tokens of the image encoder (0: patch tokens only)
     # SFT: weight of an auxiliary loss that predicts the plan step's object positions from the backbone's
     # features (0: off, no extra head; > 0 needs demos that record `objects`)
@@ -48,6 +51,10 @@ class PolicyConfig:
     # the frame of that target: "world" positions, or "gripper" offsets (object minus end-effector xyz);
     # SFT only, so a base and a later config may differ in it
     object_frame: str = "world"
+    # actions of each chunk executed before the policy is asked again (receding horizon; 1..horizon);
+    # null = the rule the loaded base was calibrated with (the whole chunk when it records none, or when
+    # there is no base yet). Log-probabilities, confidence, KL and the update cover the executed actions.
+    execute: int | None = None
 
 
 @dataclasses.dataclass
@@ -270,6 +277,7 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.policies.backbone import MAX_KEYPOINTS
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
+    from t2vla_jax.policies.flow import FLOW_EXPERTS
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
 
     _choice("stage", cfg.stage, STAGES)
@@ -301,9 +309,12 @@ def validate(cfg: Config) -> Config:
     _float("policy.decode_sigma", p.decode_sigma, 0, open_lo=True)
     _int("policy.denoise_steps", p.denoise_steps, 2, 64)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
+    _choice("policy.flow_expert", p.flow_expert, FLOW_EXPERTS)
     _int("policy.keypoints", p.keypoints, 0, MAX_KEYPOINTS)
     _float("policy.object_aux", p.object_aux, 0)
     _choice("policy.object_frame", p.object_frame, OBJECT_FRAMES)
+    if p.execute is not None:
+        _int("policy.execute", p.execute, 1, p.horizon)
 
     d = cfg.demos
     _int("demos.per_task", d.per_task, 1, 1000)

@@ -42,9 +42,9 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
 
     ``sample=True`` evaluates the sampling policy instead of the greedy one: ``evaluate(params,
     temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level).
-    ``execute`` runs only the first actions of each chunk before re-planning (``rollout``); the episode
-    keeps its horizon in environment steps."""
-    chunk = check_execute(execute, policy.horizon)
+    ``execute`` runs only the first actions of each chunk before re-planning (``rollout``; default: the
+    policy's own rule, ``policy.executed``); the episode keeps its horizon in environment steps."""
+    chunk = getattr(policy, "executed", policy.horizon) if execute is None else check_execute(execute, policy.horizon)
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)

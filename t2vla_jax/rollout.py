@@ -21,16 +21,23 @@ import jax.numpy as jnp
 
 from envs.scene import FINGER_OPEN
 from t2vla_jax.actions import ActionStats
+from t2vla_jax.policies.base import check_execute  # noqa: F401  (re-exported: evaluate, scripts)
 
 
 def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: int, greedy: bool = False,
             temperature=1.0, ref_params=None, record_qpos: bool = False, execute: int | None = None):
     """Run ``n_chunks`` chunks from the batched env ``state``; returns (final state, records dict).
 
-    ``execute``: actions of each chunk executed before re-planning (default: all ``policy.horizon``); the
-    per-step records then hold ``execute`` steps per chunk. Shorter execution is closed-loop more often
-    (receding horizon) at the price of more policy calls and renders."""
-    execute = check_execute(execute, policy.horizon)
+    ``execute``: actions of each chunk executed before re-planning (default: the policy's own rule,
+    ``policy.executed``, all ``policy.horizon`` unless its ``execute`` says fewer); the per-step records
+    then hold ``execute`` steps per chunk. Shorter execution is closed-loop more often (receding horizon)
+    at the price of more policy calls and renders. In sampling mode it must be the policy's own rule, whose
+    log-probabilities cover exactly the executed actions."""
+    own = getattr(policy, "executed", policy.horizon)
+    execute = own if execute is None else check_execute(execute, policy.horizon)
+    if not greedy and execute != own:
+        raise ValueError(f"sampling rollouts execute the policy's own {own} actions per chunk (its log-probs "
+                         f"cover those), got execute={execute}; set the policy's execute instead")
     step = jax.vmap(lambda s, a: env.step(s, a, observe=False))
     observe = jax.vmap(env.observe)
     ee_pose = jax.vmap(env.ee_pose)
@@ -74,15 +81,6 @@ def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: in
         x = rec[k]
         rec[k] = x.reshape(x.shape[0], -1, *x.shape[3:])
     return state, rec
-
-
-def check_execute(execute, horizon: int) -> int:
-    """The number of actions of a chunk to execute: ``None`` means all of them; else 1..horizon."""
-    if execute is None:
-        return horizon
-    if not isinstance(execute, int) or isinstance(execute, bool) or not 1 <= execute <= horizon:
-        raise ValueError(f"execute must be an integer in 1..{horizon} (the policy's chunk length), got {execute!r}")
-    return execute
 
 
 def horizon_chunks(horizon, chunk: int, n_chunks: int):

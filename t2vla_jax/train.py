@@ -140,8 +140,10 @@ def check_base_matches(cfg, meta: dict):
     want = cfg.to_dict()["policy"]
     diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
     # Fields that do not change the parameters may differ (the flow noise level used for RL, the
-    # discrete greedy decoding rule used for evaluation, the frame of the SFT-only object target).
-    diff = {k: v for k, v in diff.items() if k not in ("noise_level", "decode", "decode_sigma", "object_frame")}
+    # discrete greedy decoding rule used for evaluation, the frame of the SFT-only object target, the
+    # actions executed per chunk).
+    diff = {k: v for k, v in diff.items()
+            if k not in ("noise_level", "decode", "decode_sigma", "object_frame", "execute")}
     if diff:
         raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
                          f"(field: (base, config)): {diff}")
@@ -349,18 +351,31 @@ def _before_after(cfg, evals, r) -> str:
 
 
 # -------------------------------------------------------------------------------------------------
-def resolve_decode(cfg) -> str:
-    """``policy.decode: null`` becomes the greedy rule the base was calibrated with, so that a shipped base
-    evaluates as its table says; without a base to read (the sft and pipeline stages make it), argmax.
-    The resolved rule is what the run folder's config.yaml records."""
+def _base_policy_field(cfg, name):
+    """What the base's policy.json records for ``policy.<name>`` (None without a base to read: the sft
+    and pipeline stages make it; or when the base records none)."""
     from t2vla_jax import checkpoint
 
+    if cfg.stage in ("eval", "ttrl") and os.path.exists(os.path.join(cfg.base_dir, "policy.json")):
+        return checkpoint.load_policy_meta(cfg.base_dir).get("policy", {}).get(name)
+    return None
+
+
+def resolve_decode(cfg) -> str:
+    """``policy.decode: null`` becomes the greedy rule the base was calibrated with, so that a shipped base
+    evaluates as its table says; without a base to read, argmax. The resolved rule is what the run
+    folder's config.yaml records."""
     if cfg.policy.decode is None:
-        rule = "argmax"
-        if cfg.stage in ("eval", "ttrl") and os.path.exists(os.path.join(cfg.base_dir, "policy.json")):
-            rule = checkpoint.load_policy_meta(cfg.base_dir).get("policy", {}).get("decode") or "argmax"
-        cfg.policy.decode = rule
+        cfg.policy.decode = _base_policy_field(cfg, "decode") or "argmax"
     return cfg.policy.decode
+
+
+def resolve_execute(cfg) -> int:
+    """``policy.execute: null`` becomes the number of actions per chunk the base was calibrated with
+    (``calibrate --execute``), else the whole chunk; recorded in the run folder's config.yaml."""
+    if cfg.policy.execute is None:
+        cfg.policy.execute = _base_policy_field(cfg, "execute") or cfg.policy.horizon
+    return cfg.policy.execute
 
 
 def run(cfg):
@@ -368,6 +383,7 @@ def run(cfg):
 
     os.makedirs(cfg.run_dir, exist_ok=True)
     resolve_decode(cfg)
+    resolve_execute(cfg)
     dump(cfg, os.path.join(cfg.run_dir, "config.yaml"))
     t0 = time.time()
     if cfg.stage == "demos":

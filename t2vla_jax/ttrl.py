@@ -116,7 +116,7 @@ class Trainer:
         self.cfg, self.env, self.policy, self.stats, self.mesh = cfg, env, policy, stats, mesh
         t = cfg.ttrl
         self.t = t
-        self.chunk = policy.horizon
+        self.chunk = getattr(policy, "executed", policy.horizon)  # actions executed per policy call
         horizon = int(max(env.tasks.horizon))
         steps = horizon if cfg.env.max_steps is None else min(horizon, cfg.env.max_steps)
         self.n_chunks = (steps + self.chunk - 1) // self.chunk

@@ -89,6 +89,11 @@ def test_unknown_field_and_bad_numbers():
         load_config(None, ["policy.object_aux=-1"])
     with pytest.raises(ConfigError, match=r"env.wrist_camera must be true or false"):
         load_config(None, ["env.wrist_camera=2"])
+    with pytest.raises(ConfigError, match=r"policy.execute must be an integer in \[1, 8\]"):
+        load_config(None, ["policy.execute=9"])
+    with pytest.raises(ConfigError, match=r"policy.flow_expert must be one of \['mlp', 'transformer'\]"):
+        load_config(None, ["policy.kind=flow", "policy.flow_expert=unet"])
+    assert load_config(None, ["policy.execute=4"]).policy.execute == 4
 
 
 def test_override_parsing():

@@ -289,6 +289,24 @@ def test_epoch_runs_and_updates(self_trainer):
     assert int(new2.epoch) == 2 and bool(m2["finite"])
 
 
+def test_epoch_executing_half_of_each_chunk(env, base):
+    """``policy.execute: 4`` (a base calibrated with ``--execute 4``): the trainer re-plans every 4 actions,
+    so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is one of the 28 executed
+    tokens of a call, and the epoch's lengths come in whole calls of 4 steps."""
+    import dataclasses
+
+    cfg0, policy, params, stats = base
+    cfg = load_config(None, tiny_overrides(**{"policy.execute": 4}))
+    tr = ttrl.Trainer(cfg, env, dataclasses.replace(policy, execute=4), stats)
+    state = tr.init_state(params, 0)
+    assert (tr.chunk, tr.n_chunks) == (4, 4)
+    rec = jax.jit(tr.rollout_phase)(state)
+    assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, 28) and rec["kl"].shape == (4, 4)
+    new, m, ex = tr.epoch(state, 0)
+    assert bool(m["finite"]) and not _leaves_equal(new.params, state.params)
+    assert np.all(np.asarray(ex["length"]) % 4 == 0) and np.all(np.asarray(ex["length"]) <= 16)
+
+
 def test_no_reward_leak_in_self_reward_mode(self_trainer):
     """Corrupting the env's success (negation, coin flips) changes nothing a self-reward epoch computes."""
     tr, state = self_trainer

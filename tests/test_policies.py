@@ -295,3 +295,77 @@ def test_flow_sft_overfits_one_demonstration(flow):
 def test_flow_bad_config():
     with pytest.raises(ValueError, match="denoise_steps must be >= 2"):
         FlowPolicy(denoise_steps=1)
+
+
+@pytest.mark.parametrize("kind", ["discrete", "flow"])
+def test_executing_fewer_actions_scores_only_the_executed_ones(kind):
+    """``execute=2`` of a 4-action chunk: same parameters and samples, but log_prob, entropy and KL cover
+    only the first 2 actions (the discrete tokens 0..13; the flow Gaussian terms of h < 2), and log_prob
+    still equals the value recorded at sampling."""
+    import dataclasses
+
+    cls = DiscretePolicy if kind == "discrete" else FlowPolicy
+    kw = dict(n_bins=32) if kind == "discrete" else dict(denoise_steps=4)
+    full = cls(horizon=4, action_dim=7, size="tiny", vocab_size=64, **kw)
+    part = dataclasses.replace(full, execute=2)
+    assert (full.executed, part.executed) == (4, 2)
+    params = full.init(jax.random.PRNGKey(0), SPEC)
+    other = full.init(jax.random.PRNGKey(1), SPEC)
+    obs = _obs(3)
+    chunk_f, aux_f = full.sample(params, obs, jax.random.PRNGKey(2), 1.6)
+    chunk_p, aux_p = part.sample(params, obs, jax.random.PRNGKey(2), 1.6)
+    np.testing.assert_array_equal(chunk_f, chunk_p)  # the same chunk is sampled; only its scoring differs
+    np.testing.assert_allclose(part.log_prob(params, obs, aux_p), aux_p.log_prob, rtol=1e-5, atol=1e-6)
+    if kind == "discrete":
+        for fn in ("log_prob", "entropy"):
+            f, p = getattr(full, fn)(params, obs, aux_f), getattr(part, fn)(params, obs, aux_f)
+            assert f.shape == (3, 28) and p.shape == (3, 14)
+            np.testing.assert_allclose(p, f[:, :14], rtol=1e-6)
+        np.testing.assert_allclose(part.kl(params, other, obs, aux_f), full.kl(params, other, obs, aux_f)[:, :14],
+                                   rtol=1e-5)
+    else:
+        feat = full._net.apply(params, obs, method=type(full._net).encode)
+        mean, std = full._sde_step(params, feat, aux_f.x_k, aux_f.step)
+        x, m, s = (np.asarray(a, np.float64)[:, :2] for a in (aux_f.x_next, mean, std))
+        ref = np.sum(-0.5 * ((x - m) / s) ** 2 - np.log(s) - 0.5 * np.log(2 * np.pi), axis=(1, 2))
+        np.testing.assert_allclose(np.asarray(part.log_prob(params, obs, aux_f))[:, 0], ref, rtol=1e-4)
+        ent = np.sum(0.5 * np.log(2 * np.pi * np.e * s**2), axis=(1, 2))
+        np.testing.assert_allclose(np.asarray(part.entropy(params, obs, aux_f))[:, 0], ent, rtol=1e-5)
+        kl_p, kl_f = (np.asarray(pol.kl(params, other, obs, aux_f))[:, 0] for pol in (part, full))
+        assert np.all(kl_p > 0) and np.all(kl_p < kl_f)
+    with pytest.raises(ValueError, match=r"execute must be an integer in 1\.\.4"):
+        dataclasses.replace(full, execute=5)
+
+
+def test_flow_transformer_expert_couples_the_chunk_and_overfits_one_demonstration():
+    """``expert="transformer"``: action 0's velocity depends on action 1's noisy value (the per-step MLP's
+    cannot), the protocol holds (recorded log-prob), and SFT still overfits one demonstration."""
+    pol = FlowPolicy(horizon=2, action_dim=7, denoise_steps=4, size="tiny", vocab_size=64, expert="transformer")
+    params = pol.init(jax.random.PRNGKey(0), SPEC)
+    obs = _obs(1)
+    feat = pol._net.apply(params, obs, method=type(pol._net).encode)
+    x = jnp.zeros((1, 2, 7))
+    v = lambda p, pol_, f, x_: pol_._net.apply(p, f, x_, jnp.full((1,), 0.5), method=type(pol_._net).velocity)  # noqa: E731
+    moved = v(params, pol, feat, x.at[:, 1].set(1.0))[:, 0] - v(params, pol, feat, x)[:, 0]
+    assert float(jnp.abs(moved).max()) > 1e-4
+    mlp = FlowPolicy(horizon=2, action_dim=7, denoise_steps=4, size="tiny", vocab_size=64)
+    mp = mlp.init(jax.random.PRNGKey(0), SPEC)
+    mf = mlp._net.apply(mp, obs, method=type(mlp._net).encode)
+    np.testing.assert_allclose(v(mp, mlp, mf, x.at[:, 1].set(1.0))[:, 0], v(mp, mlp, mf, x)[:, 0], atol=1e-6)
+    _, aux = pol.sample(params, _obs(3), jax.random.PRNGKey(1))
+    np.testing.assert_allclose(pol.log_prob(params, _obs(3), aux), aux.log_prob, rtol=1e-5)
+    target = jnp.asarray(np.random.default_rng(1).uniform(-0.8, 0.8, (1, 2, 7)), jnp.float32)
+    opt = optax.adam(3e-3)
+    state = opt.init(params)
+
+    @jax.jit
+    def step(p, s, key):
+        loss, g = jax.value_and_grad(pol.sft_loss)(p, {"obs": obs, "actions": target, "rng": key})
+        u, s = opt.update(g, s, p)
+        return optax.apply_updates(p, u), s, loss
+
+    err0 = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+    for i in range(600):
+        params, state, _ = step(params, state, jax.random.PRNGKey(i))
+    err = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+    assert err < 0.25 * err0 and err < 0.1, (err0, err)

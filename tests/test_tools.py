@@ -266,6 +266,22 @@ def test_null_decode_takes_the_bases_rule(tmp_path):
     assert resolve_decode(load_config(None, ["stage=pipeline"])) == "argmax"
 
 
+def test_null_execute_takes_the_bases_rule(tmp_path):
+    from t2vla_jax.config import load_config
+    from t2vla_jax.train import resolve_execute
+
+    base = tmp_path / "b"
+    os.makedirs(base)
+    with open(base / "policy.json", "w") as f:
+        json.dump({"policy": {"kind": "discrete", "execute": 4}}, f)
+    assert resolve_execute(load_config(None, ["stage=ttrl", f"ttrl.base={base}"])) == 4
+    assert resolve_execute(load_config(None, ["stage=eval", f"ttrl.base={base}", "policy.execute=8"])) == 8
+    with open(base / "policy.json", "w") as f:  # made before the option: whole chunks
+        json.dump({"policy": {"kind": "discrete"}}, f)
+    assert resolve_execute(load_config(None, ["stage=eval", f"ttrl.base={base}"])) == 8
+    assert resolve_execute(load_config(None, ["stage=pipeline"])) == 8
+
+
 def test_calibrate_refuses_a_bad_image_size_size_or_frame_before_any_work(tmp_path):
     out = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", "--image-size", "4", "--out", str(tmp_path / "c")],
                          capture_output=True, text=True, cwd=ROOT)

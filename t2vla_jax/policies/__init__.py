@@ -13,9 +13,10 @@ def make_policy(cfg, vocab_size: int | None = None):
     if cfg.kind == "discrete":
         return DiscretePolicy(horizon=cfg.horizon, action_dim=7, n_bins=cfg.n_bins, size=cfg.size, vocab_size=vocab,
                               keypoints=cfg.keypoints, decode=cfg.decode or "argmax", decode_sigma=cfg.decode_sigma,
-                              object_aux=cfg.object_aux)
+                              object_aux=cfg.object_aux, execute=cfg.execute)
     if cfg.kind == "flow":
         return FlowPolicy(horizon=cfg.horizon, action_dim=7, denoise_steps=cfg.denoise_steps,
                           noise_level=cfg.noise_level, size=cfg.size, vocab_size=vocab,
-                          keypoints=cfg.keypoints, object_aux=cfg.object_aux)
+                          keypoints=cfg.keypoints, object_aux=cfg.object_aux, execute=cfg.execute,
+                          expert=cfg.flow_expert)
     raise ValueError(f"policy.kind must be one of ['discrete', 'flow'], got {cfg.kind!r}")

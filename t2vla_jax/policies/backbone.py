@@ -101,7 +101,8 @@ class Backbone(nn.Module):
     cfg: BackboneConfig
 
     @nn.compact
-    def __call__(self, obs: dict) -> jnp.ndarray:
+    def __call__(self, obs: dict, all_tokens: bool = False):
+        """(B, n_queries, width) query features; with ``all_tokens``, (every token (B, S, width), valid (B, S))."""
         d = self.cfg.dims
         w = d["width"]
         img_tok, half_res = encode_image(obs["image"], d["channels"], w)
@@ -128,6 +129,10 @@ class Backbone(nn.Module):
         mask = nn.make_attention_mask(jnp.ones_like(valid), valid)
         for _ in range(d["layers"]):
             x = Block(w, d["heads"])(x, mask)
+        if all_tokens:
+            # every token (per-token LayerNorm, so the same parameters as the queries-only output) and which
+            # may be attended to: what a cross-attending action expert reads (flow.ActionExpert)
+            return nn.LayerNorm()(x), valid
         return nn.LayerNorm()(x[:, -self.cfg.n_queries:])
 
 

@@ -12,6 +12,10 @@ batched on the leading axis. Actions are chunks (H, A) normalised to [-1, 1].
     greedy(params, obs)                       -> (B, H, A) deterministic action chunk, for evaluation
     sft_loss(params, batch)                   -> scalar behaviour-cloning loss
 
+A policy may execute only the first ``executed`` actions of each chunk before it is asked again (its
+``execute`` field; all H by default). ``log_prob``, ``entropy`` and ``kl`` then cover only those actions:
+the rest were never executed, so they take no part in confidence, reward or update.
+
 ``aux`` carries what re-scoring needs (token ids and the sampling temperature for discrete policies;
 the denoising chain for flow policies), so log_prob(params, obs, aux) equals the log-probability
 recorded at sampling time for the same params.
@@ -54,6 +58,15 @@ class Policy(Protocol):
     def greedy(self, params, obs: dict) -> Array: ...
 
     def sft_loss(self, params, batch: dict) -> Array: ...
+
+
+def check_execute(execute, horizon: int) -> int:
+    """The number of actions of a chunk to execute: ``None`` means all of them; else 1..horizon."""
+    if execute is None:
+        return horizon
+    if not isinstance(execute, int) or isinstance(execute, bool) or not 1 <= execute <= horizon:
+        raise ValueError(f"execute must be an integer in 1..{horizon} (the policy's chunk length), got {execute!r}")
+    return execute
 
 
 def dummy_obs(obs_spec: dict, batch: int = 1) -> dict:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import flax.linen as nn
 
 from t2vla_jax.policies.backbone import Backbone, BackboneConfig, ObjectHead, object_aux_loss
-from t2vla_jax.policies.base import SampleAux, dummy_obs
+from t2vla_jax.policies.base import SampleAux, check_execute, dummy_obs
 
 
 DECODE_RULES = ("argmax", "smoothed", "mean")
@@ -71,8 +71,10 @@ class DiscretePolicy:
     decode: str = "argmax"  # greedy decoding rule, one of DECODE_RULES
     decode_sigma: float = 2.0  # smoothing width in bins, for decode="smoothed"
     object_aux: float = 0.0  # weight of the auxiliary object-position loss in sft_loss (0: no head)
+    execute: int | None = None  # actions of each chunk executed before re-planning (None: all; base.executed)
 
     def __post_init__(self):
+        check_execute(self.execute, self.horizon)
         if self.n_bins < 2 or self.horizon < 1 or self.action_dim < 1:
             raise ValueError(f"policy needs n_bins >= 2, horizon >= 1, action_dim >= 1; got {self}")
         if self.decode not in DECODE_RULES:
@@ -87,6 +89,15 @@ class DiscretePolicy:
     @property
     def n_tokens(self) -> int:
         return self.horizon * self.action_dim
+
+    @property
+    def executed(self) -> int:
+        return check_execute(self.execute, self.horizon)
+
+    def _executed_tokens(self, x):
+        """The tokens of the executed actions (the first ``executed`` of the chunk; tokens are action-major):
+        those never executed are not part of what the trainer scores or updates."""
+        return x[:, : self.executed * self.action_dim]
 
     def init(self, rng, obs_spec):
         return self._net.init(rng, dummy_obs(obs_spec))
@@ -107,20 +118,21 @@ class DiscretePolicy:
         logp_all = self._tempered_logp(params, obs, temp)
         tokens = jax.random.categorical(rng, logp_all, axis=-1).astype(jnp.int32)
         logp = jnp.take_along_axis(logp_all, tokens[..., None], axis=-1)[..., 0]
-        return self._chunk(tokens), SampleAux(tokens=tokens, temperature=temp, log_prob=logp)
+        return self._chunk(tokens), SampleAux(tokens=tokens, temperature=temp, log_prob=self._executed_tokens(logp))
 
     def log_prob(self, params, obs, aux: SampleAux):
+        """(B, executed * A): the executed tokens' log-probabilities."""
         logp_all = self._tempered_logp(params, obs, aux.temperature)
-        return jnp.take_along_axis(logp_all, aux.tokens[..., None], axis=-1)[..., 0]
+        return self._executed_tokens(jnp.take_along_axis(logp_all, aux.tokens[..., None], axis=-1)[..., 0])
 
     def entropy(self, params, obs, aux: SampleAux):
-        logp_all = self._tempered_logp(params, obs, aux.temperature)
+        logp_all = self._executed_tokens(self._tempered_logp(params, obs, aux.temperature))
         return -jnp.sum(jnp.exp(logp_all) * logp_all, axis=-1)
 
     def kl(self, params, ref_params, obs, aux: SampleAux):
-        """Exact per-token KL(pi_theta || pi_ref) of the tempered categoricals."""
-        lp = self._tempered_logp(params, obs, aux.temperature)
-        lq = self._tempered_logp(ref_params, obs, aux.temperature)
+        """Exact per-token KL(pi_theta || pi_ref) of the tempered categoricals (executed tokens)."""
+        lp = self._executed_tokens(self._tempered_logp(params, obs, aux.temperature))
+        lq = self._executed_tokens(self._tempered_logp(ref_params, obs, aux.temperature))
         return jnp.sum(jnp.exp(lp) * (lp - lq), axis=-1)
 
     def greedy(self, params, obs):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from t2vla_jax.confidence import gaussian_chunk_loglik
 from t2vla_jax.policies.backbone import Backbone, BackboneConfig, ObjectHead, object_aux_loss
-from t2vla_jax.policies.base import SampleAux, dummy_obs
+from t2vla_jax.policies.base import SampleAux, check_execute, dummy_obs
 
 
 def _time_embedding(t, dim: int = 16):
@@ -32,24 +32,67 @@ def _time_embedding(t, dim: int = 16):
     return jnp.concatenate([jnp.sin(ang), jnp.cos(ang)], -1)
 
 
+FLOW_EXPERTS = ("mlp", "transformer")
+
+
+class ActionExpert(nn.Module):
+    """pi0's action expert in small: the H noisy actions are tokens (action, time and position embeddings)
+    that attend to each other and cross-attend to every backbone token (image patches, words, proprio,
+    queries) in each of ``layers`` blocks. Unlike the per-step MLP, each action's velocity depends on the
+    whole noisy chunk and on the scene tokens directly, not only on its own query feature."""
+
+    width: int
+    heads: int
+    layers: int
+    horizon: int
+    action_dim: int
+
+    @nn.compact
+    def __call__(self, ctx, valid, x, t):
+        """ctx (B, S, W) backbone tokens, valid (B, S), x (B, H, A), t (B,) -> v (B, H, A)."""
+        w = self.width
+        temb = nn.Dense(w)(nn.gelu(nn.Dense(w)(_time_embedding(t))))
+        h = nn.Dense(w)(x) + self.param("action_pos", nn.initializers.normal(0.02), (self.horizon, w)) + temb[:, None]
+        cross = nn.make_attention_mask(jnp.ones(h.shape[:2], bool), valid)
+        for _ in range(self.layers):
+            a = nn.LayerNorm()(h)
+            h = h + nn.MultiHeadDotProductAttention(num_heads=self.heads)(a, a)
+            a = nn.LayerNorm()(h)
+            h = h + nn.MultiHeadDotProductAttention(num_heads=self.heads)(a, ctx, mask=cross)
+            a = nn.LayerNorm()(h)
+            h = h + nn.Dense(w)(nn.gelu(nn.Dense(4 * w)(a)))
+        return nn.Dense(self.action_dim)(nn.LayerNorm()(h))
+
+
 class _FlowNet(nn.Module):
     cfg: BackboneConfig
     action_dim: int
     object_head: bool = False
+    expert: str = "mlp"
 
     def setup(self):
         self.backbone = Backbone(self.cfg)
-        w = self.cfg.dims["width"]
-        self.hidden = [nn.Dense(w), nn.Dense(w)]
-        self.out = nn.Dense(self.action_dim)
+        d = self.cfg.dims
+        w = d["width"]
+        if self.expert == "mlp":  # the parameter names every base made before the option has
+            self.hidden = [nn.Dense(w), nn.Dense(w)]
+            self.out = nn.Dense(self.action_dim)
+        else:
+            self.action_expert = ActionExpert(w, d["heads"], max(2, d["layers"] // 2), self.cfg.n_queries,
+                                              self.action_dim)
         if self.object_head:
             self.objects = ObjectHead()
 
     def encode(self, obs):
-        return self.backbone(obs)  # (B, H, W)
+        """What the velocity reads: (B, H, W) query features (mlp), or (every token, valid) (transformer)."""
+        if self.expert == "mlp":
+            return self.backbone(obs)
+        return self.backbone(obs, all_tokens=True)
 
     def velocity(self, feat, x, t):
-        """feat (B, H, W), x (B, H, A), t (B,) -> v (B, H, A)."""
+        """feat from ``encode``, x (B, H, A), t (B,) -> v (B, H, A)."""
+        if self.expert != "mlp":
+            return self.action_expert(feat[0], feat[1], x, t)
         temb = jnp.broadcast_to(_time_embedding(t)[:, None], x.shape[:2] + (16,))
         h = jnp.concatenate([feat, x, temb], -1)
         for layer in self.hidden:
@@ -59,7 +102,8 @@ class _FlowNet(nn.Module):
     def __call__(self, obs, x, t):
         """(velocity (B, H, A), predicted object positions (B, OBJECT_DIMS) or None)."""
         feat = self.encode(obs)
-        return self.velocity(feat, x, t), (self.objects(feat) if self.object_head else None)
+        queries = feat if self.expert == "mlp" else feat[0][:, -self.cfg.n_queries:]
+        return self.velocity(feat, x, t), (self.objects(queries) if self.object_head else None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,8 +116,13 @@ class FlowPolicy:
     vocab_size: int = 64
     keypoints: int = 0  # spatial-softmax keypoint tokens (backbone.SpatialSoftmax)
     object_aux: float = 0.0  # weight of the auxiliary object-position loss in sft_loss (0: no head)
+    execute: int | None = None  # actions of each chunk executed before re-planning (None: all; base.executed)
+    expert: str = "mlp"  # the velocity network, one of FLOW_EXPERTS (ActionExpert for "transformer")
 
     def __post_init__(self):
+        check_execute(self.execute, self.horizon)
+        if self.expert not in FLOW_EXPERTS:
+            raise ValueError(f"policy.flow_expert must be one of {list(FLOW_EXPERTS)}, got {self.expert!r}")
         if not self.object_aux >= 0:
             raise ValueError(f"policy.object_aux must be >= 0 (0: off), got {self.object_aux}")
         if self.denoise_steps < 2:
@@ -81,7 +130,16 @@ class FlowPolicy:
         if self.noise_level <= 0:
             raise ValueError(f"policy.noise_level must be > 0, got {self.noise_level}")
         object.__setattr__(self, "_net", _FlowNet(BackboneConfig(self.size, self.vocab_size, self.horizon, self.keypoints),
-                                                  self.action_dim, self.object_aux > 0))
+                                                  self.action_dim, self.object_aux > 0, self.expert))
+
+    @property
+    def executed(self) -> int:
+        return check_execute(self.execute, self.horizon)
+
+    def _executed_mask(self):
+        """(H, 1): the chunk's executed actions; the Gaussian terms of the others are left out of the
+        chunk's log-likelihood, entropy and KL (they were never executed)."""
+        return (jnp.arange(self.horizon) < self.executed)[:, None]
 
     def init(self, rng, obs_spec):
         obs = dummy_obs(obs_spec)
@@ -139,21 +197,25 @@ class FlowPolicy:
 
     def _loglik(self, params, feat, aux):
         mean, std = self._sde_step(params, feat, aux.x_k, aux.step)
-        return gaussian_chunk_loglik(aux.x_next, mean, std)[:, None]  # (B, 1): one "token" per chunk
+        # (B, 1): one "token" per chunk
+        mask = jnp.broadcast_to(self._executed_mask(), aux.x_next.shape)
+        return gaussian_chunk_loglik(aux.x_next, mean, std, mask)[:, None]
 
     def log_prob(self, params, obs, aux: SampleAux):
         return self._loglik(params, self._net.apply(params, obs, method=_FlowNet.encode), aux)
 
     def entropy(self, params, obs, aux: SampleAux):
         _, std = self._sde_step(params, self._net.apply(params, obs, method=_FlowNet.encode), aux.x_k, aux.step)
-        return jnp.sum(0.5 * jnp.log(2 * jnp.pi * jnp.e * std**2), axis=(-2, -1))[:, None]
+        ent = jnp.where(self._executed_mask(), 0.5 * jnp.log(2 * jnp.pi * jnp.e * std**2), 0.0)
+        return jnp.sum(ent, axis=(-2, -1))[:, None]
 
     def kl(self, params, ref_params, obs, aux: SampleAux):
         """Closed-form KL of the two Gaussians at the stochastic step (same std, different means)."""
         mean_p, std = self._sde_step(params, self._net.apply(params, obs, method=_FlowNet.encode), aux.x_k, aux.step)
         mean_q, _ = self._sde_step(ref_params, self._net.apply(ref_params, obs, method=_FlowNet.encode), aux.x_k,
                                    aux.step)
-        return jnp.sum(jnp.square(mean_p - mean_q) / (2 * std**2), axis=(-2, -1))[:, None]
+        kl = jnp.where(self._executed_mask(), jnp.square(mean_p - mean_q) / (2 * std**2), 0.0)
+        return jnp.sum(kl, axis=(-2, -1))[:, None]
 
     def greedy(self, params, obs):
         feat = self._net.apply(params, obs, method=_FlowNet.encode)
