@@ -1,7 +1,9 @@
 """Make a measured greedy decoding rule a base's own: record it in the base's policy.json and replace its
 evaluation table by that rule's, taken from a ``scripts/sampling_gap.py --decodes`` result on all of the
 suite's evaluation states. Runs and evaluations that load the base with ``policy.decode: null`` (the
-default) then decode with it.
+default) then decode with it. With ``--execute K`` the rule also executes K actions of each chunk before
+re-planning (the row ``greedy RULE exec K`` of a ``sampling_gap.py --decodes RULE --execute ... K`` result),
+recorded as ``policy.execute``, which ``policy.execute: null`` then takes, in evaluation and test-time RL.
 
     python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 50 --temperatures \\
         --decodes argmax mean --out docs/measurements/decode_rules/spatial_discrete_full_cpu.json
@@ -28,6 +30,8 @@ def main(argv=None):
     p.add_argument("--base", required=True)
     p.add_argument("--rule", required=True, help="argmax, mean or smoothed:SIGMA, as passed to --decodes")
     p.add_argument("--measured", required=True, help="the JSON written by scripts/sampling_gap.py --out")
+    p.add_argument("--execute", type=int, default=None, metavar="K",
+                   help="also execute K actions of each chunk (the measured row 'greedy RULE exec K')")
     args = p.parse_args(argv)
 
     try:
@@ -47,32 +51,39 @@ def main(argv=None):
     if measured["inits"] != 50:
         raise SystemExit(f"{args.measured} used {measured['inits']} initial states per task; a base's table uses all 50")
     rows = {r["mode"]: r for r in measured["rows"]}
-    row = rows.get(f"greedy {args.rule}")
+    mode = f"greedy {args.rule}" + (f" exec {args.execute}" if args.execute is not None else "")
+    row = rows.get(mode)
+    if row is None and args.execute == meta["policy"].get("horizon", 8):
+        row = rows.get(f"greedy {args.rule}")  # the whole chunk, measured without --execute
     if row is None:
-        raise SystemExit(f"{args.measured} has no row 'greedy {args.rule}'; it has {sorted(rows)}")
+        raise SystemExit(f"{args.measured} has no row {mode!r}; it has {sorted(rows)}")
 
     summary = evaluate.summarize(row["per_episode"], meta["tasks"], measured["inits"], meta["suite"])
     meta["policy"]["decode"] = name
     if sigma:
         meta["policy"]["decode_sigma"] = sigma
+    if args.execute is not None:
+        meta["policy"]["execute"] = args.execute
     with open(os.path.join(args.base, "policy.json"), "w") as f:
         json.dump(meta, f, indent=1)
     with open(os.path.join(args.base, "eval.json"), "w") as f:
         json.dump(summary, f, indent=1)
-    title = (f"{meta['suite']} {meta['regime']} ({meta['sft']['steps']} SFT steps), greedy decoding '{args.rule}' "
-             f"(re-evaluated on {measured['device']}: {args.measured})")
+    executes = f", executing {args.execute} actions per chunk" if args.execute is not None else ""
+    title = (f"{meta['suite']} {meta['regime']} ({meta['sft']['steps']} SFT steps), greedy decoding '{args.rule}'"
+             f"{executes} (re-evaluated on {measured['device']}: {args.measured})")
     with open(os.path.join(args.base, "eval.md"), "w") as f:
         f.write(evaluate.markdown_table(summary, title) + "\n")
     calib_path = os.path.join(args.base, "calibration.json")
     with open(calib_path) as f:
         calib = json.load(f)
-    calib["decode_reevaluation"] = {"rule": args.rule, "measured": args.measured, "device": measured["device"],
+    calib["decode_reevaluation"] = {"rule": args.rule, "execute": args.execute, "measured": args.measured,
+                                    "device": measured["device"],
                                     "rows": {m: {"rate": r["rate"], "ci95": r["ci95"]} for m, r in rows.items()}}
     with open(calib_path, "w") as f:
         json.dump(calib, f, indent=1)
     write_index(os.path.dirname(os.path.normpath(args.base)) or ".")
     o = summary["overall"]
-    print(f"{args.base}: decode {args.rule}, {100 * o['rate']:.1f}% [{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}]")
+    print(f"{args.base}: decode {args.rule}{executes}, {100 * o['rate']:.1f}% [{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}]")
 
 
 if __name__ == "__main__":

@@ -248,6 +248,21 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
     assert calib["curve"] == [{"steps": 5000, "success": 0.5}]  # the measured curve is kept as it was
     assert calib["decode_reevaluation"]["rows"]["greedy argmax"]["rate"] == 0.25
 
+    # --execute K takes the row "greedy RULE exec K" and records policy.execute
+    exec4 = [1] * 50 + [1] * 45 + [0] * 5
+    _measured(tmp_path / "x.json", base, 50, {"greedy mean exec 8": mean, "greedy mean exec 4": exec4})
+    res = subprocess.run(script + ["--rule", "mean", "--execute", "2", "--measured", str(tmp_path / "x.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and "no row 'greedy mean exec 2'" in res.stderr
+    res = subprocess.run(script + ["--rule", "mean", "--execute", "4", "--measured", str(tmp_path / "x.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    with open(base / "policy.json") as f:
+        assert json.load(f)["policy"]["execute"] == 4
+    with open(tmp_path / "bases" / "bases.json") as f:
+        entry = json.load(f)["spatial"]["discrete_full"]
+    assert entry["execute"] == 4 and entry["success"] == 0.95
+
 
 def test_null_decode_takes_the_bases_rule(tmp_path):
     from t2vla_jax.config import load_config
