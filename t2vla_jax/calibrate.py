@@ -221,7 +221,7 @@ def write_index(out: str) -> dict:
 
 
 def main(argv=None):
-    from t2vla_jax.config import POLICY_SIZES
+    from t2vla_jax.config import POLICY_SIZES, PolicyConfig
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.policies.flow import FLOW_EXPERTS
@@ -263,7 +263,7 @@ def main(argv=None):
                    help="greedy decoding rule(s) of the discrete regimes; with several, each checkpoint is evaluated "
                         "under each and the first (steps, rule) inside the band is kept (mean lifted spatial's "
                         "full base 68%% -> 85%%)")
-    p.add_argument("--execute", type=int, nargs="+", default=None, metavar="K",
+    p.add_argument("--execute", type=int, nargs="+", default=None, metavar="K", choices=range(1, PolicyConfig.horizon + 1),
                    help="actions of each chunk executed before re-planning (policy.execute, 1..8; default: the "
                         "whole chunk); with several, each checkpoint is evaluated under each, like --decode, and "
                         "the kept base records its rule (4 of 8 lifted long's full base 66.2%% -> 71.6%% on the CPU)")
@@ -283,13 +283,6 @@ def main(argv=None):
         p.error(f"--object-aux must be >= 0 (0: off), got {args.object_aux}")
     if not 0 <= args.keypoints <= MAX_KEYPOINTS:
         p.error(f"--keypoints must be in 0..{MAX_KEYPOINTS}, got {args.keypoints}")
-    from t2vla_jax.policies.base import check_execute
-
-    for k in args.execute or []:
-        try:
-            check_execute(k, 8)
-        except ValueError as e:
-            p.error(f"--execute: {e}")
     os.makedirs(args.out, exist_ok=True)
     deadline = time.time() + args.budget_s
     log_path = os.path.join(args.out, "calibration.log")

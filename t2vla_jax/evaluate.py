@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2vla_jax.rollout import check_execute, horizon_chunks, rollout, success_within
+from t2vla_jax.policies.base import check_execute, executed_actions
+from t2vla_jax.rollout import horizon_chunks, rollout, success_within
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -44,7 +45,7 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level).
     ``execute`` runs only the first actions of each chunk before re-planning (``rollout``; default: the
     policy's own rule, ``policy.executed``); the episode keeps its horizon in environment steps."""
-    chunk = getattr(policy, "executed", policy.horizon) if execute is None else check_execute(execute, policy.horizon)
+    chunk = executed_actions(policy) if execute is None else check_execute(execute, policy.horizon)
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from envs.scene import FINGER_OPEN
 from t2vla_jax.actions import ActionStats
-from t2vla_jax.policies.base import check_execute  # noqa: F401  (re-exported: evaluate, scripts)
+from t2vla_jax.policies.base import check_execute, executed_actions
 
 
 def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: int, greedy: bool = False,
@@ -33,7 +33,7 @@ def rollout(env, policy, params, stats: ActionStats, state, rng, *, n_chunks: in
     then hold ``execute`` steps per chunk. Shorter execution is closed-loop more often (receding horizon)
     at the price of more policy calls and renders. In sampling mode it must be the policy's own rule, whose
     log-probabilities cover exactly the executed actions."""
-    own = getattr(policy, "executed", policy.horizon)
+    own = executed_actions(policy)
     execute = own if execute is None else check_execute(execute, policy.horizon)
     if not greedy and execute != own:
         raise ValueError(f"sampling rollouts execute the policy's own {own} actions per chunk (its log-probs "

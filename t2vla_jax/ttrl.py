@@ -22,6 +22,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from t2vla_jax.confidence import discrete_confidence, flow_confidence
 from t2vla_jax.experts import ExpertPool
 from t2vla_jax.grpo import AdaptiveKLController, clipped_surrogate
+from t2vla_jax.policies.base import executed_actions
 from t2vla_jax.rollout import (first_success_chunks, horizon_chunks, robot_stop_chunks, rollout,
                                success_within)
 from t2vla_jax.scoring import ScoringConfig, score_rollouts
@@ -116,7 +117,7 @@ class Trainer:
         self.cfg, self.env, self.policy, self.stats, self.mesh = cfg, env, policy, stats, mesh
         t = cfg.ttrl
         self.t = t
-        self.chunk = getattr(policy, "executed", policy.horizon)  # actions executed per policy call
+        self.chunk = executed_actions(policy)  # actions executed per policy call
         horizon = int(max(env.tasks.horizon))
         steps = horizon if cfg.env.max_steps is None else min(horizon, cfg.env.max_steps)
         self.n_chunks = (steps + self.chunk - 1) // self.chunk

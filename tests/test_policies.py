@@ -272,11 +272,10 @@ def test_flow_kl_zero_to_itself_positive_otherwise(flow):
     assert np.all(np.asarray(pol.kl(params, pol.init(jax.random.PRNGKey(9), SPEC), obs, aux)) > 0)
 
 
-def test_flow_sft_overfits_one_demonstration(flow):
-    pol, params = flow
-    obs = _obs(1)
+def _flow_overfit_errors(pol, params, obs, lr):
+    """Greedy-chunk error against one demonstrated chunk before and after 600 Adam steps of ``sft_loss``."""
     target = jnp.asarray(np.random.default_rng(1).uniform(-0.8, 0.8, (1, 2, 7)), jnp.float32)
-    opt = optax.adam(1e-2)
+    opt = optax.adam(lr)
     state = opt.init(params)
 
     @jax.jit
@@ -288,7 +287,13 @@ def test_flow_sft_overfits_one_demonstration(flow):
     err0 = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
     for i in range(600):
         params, state, _ = step(params, state, jax.random.PRNGKey(i))
-    err = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+    return err0, float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+
+
+def test_flow_sft_overfits_one_demonstration(flow):
+    pol, params = flow
+    obs = _obs(1)
+    err0, err = _flow_overfit_errors(pol, params, obs, 1e-2)
     assert err < 0.25 * err0 and err < 0.1, (err0, err)
 
 
@@ -354,18 +359,5 @@ def test_flow_transformer_expert_couples_the_chunk_and_overfits_one_demonstratio
     np.testing.assert_allclose(v(mp, mlp, mf, x.at[:, 1].set(1.0))[:, 0], v(mp, mlp, mf, x)[:, 0], atol=1e-6)
     _, aux = pol.sample(params, _obs(3), jax.random.PRNGKey(1))
     np.testing.assert_allclose(pol.log_prob(params, _obs(3), aux), aux.log_prob, rtol=1e-5)
-    target = jnp.asarray(np.random.default_rng(1).uniform(-0.8, 0.8, (1, 2, 7)), jnp.float32)
-    opt = optax.adam(3e-3)
-    state = opt.init(params)
-
-    @jax.jit
-    def step(p, s, key):
-        loss, g = jax.value_and_grad(pol.sft_loss)(p, {"obs": obs, "actions": target, "rng": key})
-        u, s = opt.update(g, s, p)
-        return optax.apply_updates(p, u), s, loss
-
-    err0 = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
-    for i in range(600):
-        params, state, _ = step(params, state, jax.random.PRNGKey(i))
-    err = float(jnp.mean(jnp.abs(pol.greedy(params, obs) - target)))
+    err0, err = _flow_overfit_errors(pol, params, obs, 3e-3)
     assert err < 0.25 * err0 and err < 0.1, (err0, err)

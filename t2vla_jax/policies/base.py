@@ -69,6 +69,12 @@ def check_execute(execute, horizon: int) -> int:
     return execute
 
 
+def executed_actions(policy) -> int:
+    """Actions of each chunk a policy executes before it is asked again: its ``executed`` (the built-in
+    policies' ``execute`` field), or the whole chunk for a policy without one."""
+    return getattr(policy, "executed", policy.horizon)
+
+
 def dummy_obs(obs_spec: dict, batch: int = 1) -> dict:
     """Zeros of the spec's shapes and dtypes with a leading batch axis (for ``init``)."""
     import jax.numpy as jnp
