@@ -6,6 +6,8 @@ test-time RL rolls out with (what the update improves), on the same fixed evalua
         --decodes argmax smoothed:2 smoothed:4 mean      # discrete greedy decoding rules, same states
     python scripts/sampling_gap.py --base bases/object_discrete_full --inits 20 --temperatures \
         --decodes mean --execute 8 4 2                   # actions executed per chunk before re-planning
+    python scripts/sampling_gap.py --base bases/long_flow_fewshot --inits 20 --temperatures \
+        --denoise-steps 5 10 20                          # flow: ODE steps of the greedy (noiseless) chain
 
 A large gap means gains of the sampled policy need not show in the greedy evaluation (docs/RESULTS.md).
 Every row is evaluated on the same fixed states, so rows can be compared episode by episode (the JSON
@@ -40,6 +42,9 @@ def main(argv=None):
     p.add_argument("--decodes", nargs="+", default=None,
                    help="discrete greedy decoding rules to evaluate: argmax, mean, smoothed:SIGMA_BINS "
                         "(default: the base's own rule)")
+    p.add_argument("--denoise-steps", type=int, nargs="+", default=None, metavar="K",
+                   help="flow bases: greedy rows integrating the ODE in K steps each (default: the base's own K); "
+                        "training samples t uniformly, so any K >= 2 is the same learned velocity field")
     p.add_argument("--checkpoint", default=None, metavar="RUN_DIR:EPOCH",
                    help="evaluate the policy of a test-time RL run's checkpoint (started from --base) instead")
     p.add_argument("--execute", type=int, nargs="+", default=[None],
@@ -53,7 +58,9 @@ def main(argv=None):
     pcfg = PolicyConfig(**meta["policy"])
     policy = make_policy(pcfg)
     # one policy per greedy rule, built (and a bad rule refused) before any compilation
-    decodes = [(rule, make_policy(_with_decode(pcfg, rule))) for rule in args.decodes or []] or [(None, policy)]
+    decodes = [(rule, make_policy(_with_decode(pcfg, rule))) for rule in args.decodes or []]
+    decodes += [(f"ode {k}", make_policy(_with_denoise_steps(pcfg, k))) for k in args.denoise_steps or []]
+    decodes = decodes or [(None, policy)]
     wrist = meta.get("wrist_camera", False)
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)
     spec = observation_spec(meta["image_size"], wrist)
@@ -127,6 +134,15 @@ def _checkpoint_params(spec: str, env, policy, stats, base_params):
     state, _ = ckpts.restore(like, int(epoch))
     ckpts.close()
     return state.params
+
+
+def _with_denoise_steps(pcfg, k: int):
+    """PolicyConfig of a flow base whose greedy chain integrates the ODE in ``k`` steps."""
+    if pcfg.kind != "flow":
+        raise SystemExit(f"--denoise-steps applies to flow policies; this base is {pcfg.kind!r}")
+    if not 2 <= k <= 64:  # policy.denoise_steps' range (config.validate): one step is the stochastic one
+        raise SystemExit(f"--denoise-steps must be integers in [2, 64], got {k}")
+    return dataclasses.replace(pcfg, denoise_steps=k)
 
 
 def _with_decode(pcfg, rule: str):

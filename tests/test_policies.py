@@ -297,6 +297,20 @@ def test_flow_sft_overfits_one_demonstration(flow):
     assert err < 0.25 * err0 and err < 0.1, (err0, err)
 
 
+def test_flow_greedy_chain_converges_as_its_steps_grow(flow):
+    """``sampling_gap.py --denoise-steps`` re-integrates a base's velocity field with another K, which is
+    only the same policy if the Euler chain converges: with the same parameters, K = 128 lies much closer
+    to K = 512 than K = 4 does (the error of Euler's method falls with its step; the time embedding's
+    frequencies reach 100, so the chain is in that regime only once steps are well under 1/100)."""
+    import dataclasses
+
+    pol, params = flow
+    obs = _obs(3)
+    g = {k: np.asarray(dataclasses.replace(pol, denoise_steps=k).greedy(params, obs)) for k in (4, 128, 512)}
+    far, near = np.abs(g[4] - g[512]).max(), np.abs(g[128] - g[512]).max()
+    assert far > 1e-4 and near < 0.25 * far, (far, near)
+
+
 def test_flow_bad_config():
     with pytest.raises(ValueError, match="denoise_steps must be >= 2"):
         FlowPolicy(denoise_steps=1)

@@ -421,3 +421,16 @@ def test_plan_progress_refuses_a_suite_without_multi_step_tasks():
 
     with pytest.raises(SystemExit, match="no task with a plan of two or more steps"):
         plan_progress.main(["--base", os.path.join(ROOT, "bases", "goal_flow_fewshot"), "--inits", "1"])
+
+
+@pytest.mark.parametrize("kind,steps,message", [
+    ("discrete", "10", "--denoise-steps applies to flow policies"),
+    ("flow", "1", "--denoise-steps must be integers in [2, 64], got 1"),
+])
+def test_sampling_gap_refuses_bad_denoise_steps_before_compiling(tmp_path, kind, steps, message):
+    base = tmp_path / f"spatial_{kind}"
+    _fake_base(base, "spatial", f"{kind}_full", 0.5, 1000, policy={"kind": kind, "size": "tiny"})
+    script = [sys.executable, os.path.join(ROOT, "scripts", "sampling_gap.py"), "--base", str(base),
+              "--temperatures", "--denoise-steps", steps]
+    res = subprocess.run(script, capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and message in res.stderr, res.stderr[-500:]
