@@ -17,7 +17,6 @@ import json
 import os
 import platform
 import statistics
-import time
 
 os.environ["T2VLA_NO_COMPILE_CACHE"] = "1"
 
@@ -47,21 +46,13 @@ def measure(pcfg, data, *, batch_size: int, blocks: int, block_steps: int, ema_d
     from t2vla_jax.policies import make_policy
 
     policy = make_policy(pcfg)
-    times = []
-    last = [time.perf_counter()]
-
-    def on_log(step, loss, rate):
-        now = time.perf_counter()
-        times.append(now - last[0])
-        last[0] = now
-
+    rates = []  # sft.train's own steps/s of each block (the first includes compilation)
     params, _ = sft.train(policy, data, steps=blocks * block_steps, batch_size=batch_size, lr=3e-4,
-                          weight_decay=1e-4, warmup=10, log_every=block_steps, seed=0, on_log=on_log,
-                          ema_decay=ema_decay)
+                          weight_decay=1e-4, warmup=10, log_every=block_steps, seed=0,
+                          on_log=lambda step, loss, rate: rates.append(rate), ema_decay=ema_decay)
     n_params = sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(params))
-    later = times[1:]
-    return {"params": n_params, "first_block_s": round(times[0], 2),
-            "steps_per_s": round(block_steps / statistics.median(later), 2), "blocks_timed": len(later)}
+    return {"params": n_params, "first_block_s": round(block_steps / rates[0], 2),
+            "steps_per_s": round(statistics.median(rates[1:]), 2), "blocks_timed": len(rates) - 1}
 
 
 def main(argv=None):

@@ -140,15 +140,16 @@ def _with_denoise_steps(pcfg, k: int):
     """PolicyConfig of a flow base whose greedy chain integrates the ODE in ``k`` steps."""
     if pcfg.kind != "flow":
         raise SystemExit(f"--denoise-steps applies to flow policies; this base is {pcfg.kind!r}")
-    if not 2 <= k <= 64:  # policy.denoise_steps' range (config.validate): one step is the stochastic one
-        raise SystemExit(f"--denoise-steps must be integers in [2, 64], got {k}")
+    from t2vla_jax.config import DENOISE_STEPS_RANGE
+
+    lo, hi = DENOISE_STEPS_RANGE
+    if not lo <= k <= hi:
+        raise SystemExit(f"--denoise-steps must be integers in [{lo}, {hi}], got {k}")
     return dataclasses.replace(pcfg, denoise_steps=k)
 
 
 def _with_decode(pcfg, rule: str):
     """PolicyConfig with the greedy decoding rule ``argmax``, ``mean`` or ``smoothed:SIGMA``."""
-    import dataclasses
-
     from t2vla_jax.policies.discrete import parse_decode_rule
 
     if pcfg.kind != "discrete":

@@ -15,6 +15,7 @@ import yaml
 STAGES = ("demos", "sft", "eval", "ttrl", "pipeline")
 POLICY_KINDS = ("discrete", "flow")
 POLICY_SIZES = ("tiny", "small", "base")
+DENOISE_STEPS_RANGE = (2, 64)  # policy.denoise_steps: one step of the chain is the stochastic one
 INIT_SOURCES = ("eval", "random")
 SCHEDULES = ("cosine", "constant")
 LOSS_AGGS = ("token_mean", "seq_sum_mean")
@@ -307,7 +308,7 @@ def validate(cfg: Config) -> Config:
     if p.decode is not None:
         _choice("policy.decode", p.decode, DECODE_RULES)
     _float("policy.decode_sigma", p.decode_sigma, 0, open_lo=True)
-    _int("policy.denoise_steps", p.denoise_steps, 2, 64)
+    _int("policy.denoise_steps", p.denoise_steps, *DENOISE_STEPS_RANGE)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
     _choice("policy.flow_expert", p.flow_expert, FLOW_EXPERTS)
     _int("policy.keypoints", p.keypoints, 0, MAX_KEYPOINTS)
