@@ -70,6 +70,14 @@ def paired_counts(per_episode: dict, chosen: str) -> dict:
             for rule, ep in per_episode.items() if rule != chosen}
 
 
+def progress_every(eval_every: int, at_most: int = 500) -> int:
+    """SFT steps between progress lines: the largest divisor of ``eval_every`` up to ``at_most``, so the
+    evaluations still fall every ``eval_every`` steps (a CPU run is otherwise silent for half an hour). A
+    divisor under 50 would sync with the host too often: then ``eval_every`` itself (no extra lines)."""
+    d = max(d for d in range(1, min(eval_every, at_most) + 1) if eval_every % d == 0)
+    return d if d >= min(50, eval_every) else eval_every
+
+
 def rule_label(rule) -> str:
     """(decode, execute) -> "mean", "mean exec 4", "exec 4" (flow) or "" (flow, whole chunks): the keys of
     the log lines and of ``paired_vs_chosen`` (one decoding rule alone keeps its bare name, as before)."""
@@ -137,9 +145,13 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
                 stopped["why"] = why
             return why is not None
 
+        def on_log(step, loss, rate, name=name):
+            if step % eval_every and step != max_steps:  # an evaluation's own line reports those steps
+                log(f"{suite}/{name}: step {step}/{max_steps}, loss {loss:.4f}, {rate:.1f} steps/s")
+
         sft.train(policy, data, steps=max_steps, batch_size=batch_size, lr=lr, weight_decay=1e-4, warmup=100,
-                  log_every=eval_every, seed=seed, on_params=on_params, ema_decay=ema_decay, augment_px=augment_px,
-                  object_frame=object_frame)
+                  log_every=progress_every(eval_every), params_every=eval_every, seed=seed, on_log=on_log,
+                  on_params=on_params, ema_decay=ema_decay, augment_px=augment_px, object_frame=object_frame)
         if not curve:
             continue
         best = _pick(curve, spec["band"])

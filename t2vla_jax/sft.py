@@ -72,12 +72,13 @@ def make_sft_step(policy, optimizer, stats, batch_size: int, augment_px: int = 2
 
 def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_decay: float, warmup: int,
           log_every: int, seed: int, augment_px: int = 2, on_log=None, on_params=None, params=None,
-          ema_decay: float = 0.0, object_frame: str = "world"):
+          ema_decay: float = 0.0, object_frame: str = "world", params_every: int | None = None):
     """Behaviour cloning for ``steps`` steps; returns (params, losses per step (np.ndarray)). With
     ``ema_decay`` > 0 the returned (and ``on_params``') weights are the moving average of the weights.
 
     ``on_log(step, mean_loss, steps_per_s)`` is called every ``log_every`` steps (logging, progress);
-    ``on_params(step, params)`` too, and training stops early if it returns True (calibration).
+    ``on_params(step, params)`` every ``params_every`` steps (a multiple of ``log_every``; default
+    ``log_every``) and after the last, and training stops early if it returns True (calibration).
     ``object_frame``: the frame of the auxiliary object target, when the policy has one
     (demos.OBJECT_FRAMES; policy.object_frame).
     ``augment_px``: random image shifts of up to that many pixels (0: none). A shift moves every object
@@ -104,6 +105,9 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     state = SFTState(params, optimizer.init(params), k_train, jnp.int32(0), params if ema_decay > 0 else None)
     if not isinstance(augment_px, int) or isinstance(augment_px, bool) or augment_px < 0:
         raise ValueError(f"augment_px must be an integer >= 0 (0 = no shift augmentation), got {augment_px!r}")
+    params_every = log_every if params_every is None else params_every
+    if params_every < 1 or params_every % log_every:
+        raise ValueError(f"params_every must be a positive multiple of log_every ({log_every}), got {params_every}")
     one = make_sft_step(policy, optimizer, stats, batch_size, augment_px, ema_decay, objects_norm, object_frame)
 
     @functools.partial(jax.jit, static_argnums=2)
@@ -121,7 +125,7 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
         done += n
         if on_log is not None:
             on_log(done, float(loss.mean()), n / max(time.time() - t0, 1e-9))
-        if on_params is not None and on_params(done, _weights(state)):
+        if on_params is not None and (done % params_every == 0 or done == steps) and on_params(done, _weights(state)):
             break
     return _weights(state), (np.concatenate(losses) if losses else np.zeros((0,)))
 

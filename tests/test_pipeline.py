@@ -194,6 +194,23 @@ def test_sft_weight_average_is_the_moving_average_of_the_raw_weights(data):
         sft.train(policy, data, ema_decay=1.0, **kw)
 
 
+def test_sft_hands_over_weights_every_params_every_steps_and_blocks_do_not_change_them(data):
+    """Progress lines every ``log_every`` steps, weights (evaluations) every ``params_every`` and after the
+    last step; cutting the run into shorter jitted blocks leaves the weights bit for bit (calibrate logs
+    progress every 500 steps and evaluates every few thousand)."""
+    policy = _QuadraticPolicy()
+    kw = dict(steps=10, batch_size=8, lr=0.3, weight_decay=0.0, warmup=1, seed=0, params={"w": jnp.zeros(2)})
+    logged, handed = [], []
+    final, losses = sft.train(policy, data, log_every=2, params_every=4, on_log=lambda s, l, r: logged.append(s),
+                              on_params=lambda s, p: handed.append((s, np.asarray(p["w"]))) and False, **kw)
+    assert logged == [2, 4, 6, 8, 10] and [s for s, _ in handed] == [4, 8, 10]
+    whole, whole_losses = sft.train(policy, data, log_every=4, **kw)  # blocks of 4, 4, 2
+    np.testing.assert_array_equal(losses, whole_losses)
+    np.testing.assert_array_equal(np.asarray(final["w"]), np.asarray(whole["w"]))
+    with pytest.raises(ValueError, match="params_every must be a positive multiple of log_every"):
+        sft.train(policy, data, log_every=3, params_every=4, **kw)
+
+
 def test_policy_checkpoint_round_trip(tmp_path):
     cfg = load_config(None, [])
     policy = make_policy(cfg.policy)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from t2vla_jax.calibrate import _pick, paired_counts, stop_reason, stop_training, write_index
+from t2vla_jax.calibrate import _pick, paired_counts, progress_every, stop_reason, stop_training, write_index
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -434,3 +434,9 @@ def test_sampling_gap_refuses_bad_denoise_steps_before_compiling(tmp_path, kind,
               "--temperatures", "--denoise-steps", steps]
     res = subprocess.run(script, capture_output=True, text=True, timeout=120)
     assert res.returncode != 0 and message in res.stderr, res.stderr[-500:]
+
+
+def test_calibrate_progress_lines_divide_the_evaluation_interval():
+    """Progress every at most 500 SFT steps, always a divisor of --eval-every (the evaluations stay where
+    they were); an interval with no divisor of 50 or more keeps one line per evaluation."""
+    assert [progress_every(e) for e in (2000, 3000, 1000, 400, 20, 2003, 700)] == [500, 500, 500, 400, 20, 2003, 350]
