@@ -154,7 +154,8 @@ class ManipulationEnv(Env):
         return self.reset_to(k2, task_id, jnp.int32(-1))
 
     def reset_to(self, rng: jax.Array, task_id, init_index) -> State:
-        """Task ``task_id`` at evaluation initial state ``init_index`` (0..49), or sampled from ``rng`` if -1."""
+        """Task ``task_id`` at fixed initial state ``init_index`` (0..49 the evaluation set, from
+        ``tasks.STATE_SET_OFFSETS['selection']`` the selection set), or sampled from ``rng`` if -1."""
         task_id = jnp.asarray(task_id, jnp.int32)
         init_index = jnp.asarray(init_index, jnp.int32)
         init_rng = jnp.where(init_index >= 0, self.eval_init_rng(task_id, jnp.maximum(init_index, 0)), rng)

@@ -29,6 +29,17 @@ SKILLS = ("none", "pick_place", "push", "open", "press")
 MAX_CLAUSES = 3
 MAX_PLAN = 3
 N_EVAL_INITS = 50
+# Two disjoint sets of fixed initial states per task, each N_EVAL_INITS long: "evaluation" (indices
+# 0..49, the states results are reported on) and "selection" (indices from this offset: another seed
+# stream of the same placement ranges, for everything that chooses a checkpoint, rule or setting).
+STATE_SET_OFFSETS = {"evaluation": 0, "selection": 1_000_000}
+
+
+def state_offset(states: str) -> int:
+    """The first initial-state index of the named set (``STATE_SET_OFFSETS``)."""
+    if states not in STATE_SET_OFFSETS:
+        raise ValueError(f"states must be one of {list(STATE_SET_OFFSETS)}, got {states!r}")
+    return STATE_SET_OFFSETS[states]
 
 
 @dataclasses.dataclass(frozen=True)

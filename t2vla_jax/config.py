@@ -18,7 +18,10 @@ POLICY_SIZES = ("tiny", "small", "base")
 DENOISE_STEPS_RANGE = (2, 64)  # policy.denoise_steps: one step of the chain is the stochastic one
 INIT_SOURCES = ("eval", "random")
 SCHEDULES = ("cosine", "constant")
-LOSS_AGGS = ("token_mean", "seq_sum_mean")
+# Which fixed initial states a run evaluates on and (ttrl.init_source: eval) trains from: the 50 per task
+# that results are reported on, or 50 others (another seed stream) for everything that chooses.
+STATE_SETS = ("evaluation", "selection")  # envs.tasks.STATE_SET_OFFSETS
+TOKEN_MASKS = ("all", "acted")
 
 
 @dataclasses.dataclass
@@ -28,6 +31,9 @@ class EnvConfig:
     image_size: int = 32
     wrist_camera: bool = False  # a second, downward image from the gripper (obs["wrist_image"])
     max_steps: int | None = None  # cap on every task's horizon (short CPU runs); null: the task's horizon
+    # the fixed initial states evaluation uses and test-time RL starts from: "evaluation" (report) or
+    # "selection" (choose checkpoints, rules and hyperparameters on these, never on the reported ones)
+    states: str = "evaluation"
 
 
 @dataclasses.dataclass
@@ -86,6 +92,8 @@ class EvalConfig:
     inits: int = 50  # fixed initial states per task (LIBERO: 50)
     every: int = 10  # ttrl: evaluate every N epochs (0: only before and after)
     videos: int = 4  # rollout videos written per evaluation stage (0: none)
+    # ttrl: also evaluate the sampling policy (at ttrl.temperature; flow: its noise level) on the same states
+    sampled: bool = False
     video_size: int = 96
 
 
@@ -97,6 +105,7 @@ class RewardConfig:
     normalization: str = "per_task"
     per_batch_advantage: bool = False
     kl_reduce: str = "sum"  # Eq. 12 as written; "mean" divides the KL sum by the effective horizon
+    random_p: float = 0.5  # mode "random" (the control arm): each rollout's reward is Bernoulli(random_p)
 
 
 @dataclasses.dataclass
@@ -115,7 +124,11 @@ class TTRLConfig:
     grad_clip: float = 2.0
     update_epochs: int = 1
     minibatches: int = 1
-    loss_agg: str = "token_mean"  # token_mean (DAPO/veRL) or seq_sum_mean (Eq. 14 as written)
+    loss_agg: str = "token_mean"  # one of grpo.LOSS_AGGS: token_mean (DAPO/veRL), seq_sum_mean (Eq. 14), seq_mean_token_mean
+    # which tokens the update, the KL and the confidence score: "all", or "acted": only the dimensions the
+    # environment acts on (roll and pitch, constant in the data, are never read by the controller)
+    token_mask: str = "all"
+    gripper_sign: bool = False  # discrete: score the gripper token as its sign, the only part the env reads
     kl_coef: float = 0.02
     kl_target: float = 0.04
     kl_horizon: float = 10000.0
@@ -280,6 +293,7 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.policies.flow import FLOW_EXPERTS
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
+    from t2vla_jax.grpo import LOSS_AGGS
 
     _choice("stage", cfg.stage, STAGES)
     _int("seed", cfg.seed, 0)
@@ -295,6 +309,7 @@ def validate(cfg: Config) -> Config:
             raise ConfigError(f"env.tasks must be null or a non-empty list of task names from {names}")
         for t in e.tasks:
             _choice("env.tasks[]", t, names)
+    _choice("env.states", e.states, STATE_SETS)
     _int("env.image_size", e.image_size, 8, 256)
     _bool("env.wrist_camera", e.wrist_camera)
     if e.max_steps is not None:
@@ -339,6 +354,7 @@ def validate(cfg: Config) -> Config:
     _int("eval.every", v.every, 0)
     _int("eval.videos", v.videos, 0)
     _int("eval.video_size", v.video_size, 8, 512)
+    _bool("eval.sampled", v.sampled)
 
     r = cfg.reward
     _choice("reward.mode", r.mode, REWARD_MODES)
@@ -347,6 +363,7 @@ def validate(cfg: Config) -> Config:
     _choice("reward.normalization", r.normalization, NORMALIZATIONS)
     _choice("reward.kl_reduce", r.kl_reduce, KL_REDUCTIONS)
     _bool("reward.per_batch_advantage", r.per_batch_advantage)
+    _float("reward.random_p", r.random_p, 0, 1)
 
     t = cfg.ttrl
     _int("ttrl.epochs", t.epochs, 0)
@@ -364,6 +381,10 @@ def validate(cfg: Config) -> Config:
     _int("ttrl.update_epochs", t.update_epochs, 1)
     _int("ttrl.minibatches", t.minibatches, 1)
     _choice("ttrl.loss_agg", t.loss_agg, LOSS_AGGS)
+    _choice("ttrl.token_mask", t.token_mask, TOKEN_MASKS)
+    _bool("ttrl.gripper_sign", t.gripper_sign)
+    if t.gripper_sign and p.kind != "discrete":
+        raise ConfigError(f"ttrl.gripper_sign applies to the discrete policy only (policy.kind is {p.kind!r})")
     n = t.groups * t.group_size
     if n % t.minibatches:
         raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")
@@ -381,6 +402,8 @@ def validate(cfg: Config) -> Config:
 
 def describe() -> str:
     """Every field with its default, for ``--help``."""
+    from t2vla_jax.grpo import LOSS_AGGS
+
     lines = []
 
     def walk(obj, prefix):
@@ -395,6 +418,7 @@ def describe() -> str:
     allowed = {
         "stage": STAGES, "policy.kind": POLICY_KINDS, "policy.size": POLICY_SIZES,
         "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES, "ttrl.loss_agg": LOSS_AGGS,
+        "env.states": STATE_SETS, "ttrl.token_mask": TOKEN_MASKS,
     }
     lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))
     lines.append("reward.mode, reward.fusion, reward.similarity, env.suite: see README (validated on load)")

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.tasks import state_offset
 from t2vla_jax.policies.base import check_execute, executed_actions
 from t2vla_jax.rollout import horizon_chunks, rollout, success_within
 
@@ -37,9 +38,12 @@ def video_episodes(n_tasks: int, n_inits: int, n_videos: int) -> list[int]:
 
 
 def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0,
-                   sample: bool = False, execute: int | None = None):
+                   sample: bool = False, execute: int | None = None, states: str = "evaluation"):
     """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
     episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i).
+
+    ``states`` names the set of fixed initial states (``envs.tasks.STATE_SET_OFFSETS``): "evaluation"
+    for reported numbers, "selection" for everything that chooses.
 
     ``sample=True`` evaluates the sampling policy instead of the greedy one: ``evaluate(params,
     temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level).
@@ -49,7 +53,7 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)
-    inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks)
+    inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks) + state_offset(states)
     video_idx = jnp.asarray(video_episodes(n_tasks, n_inits, n_videos), jnp.int32)
 
     @jax.jit

@@ -11,6 +11,8 @@ from t2vla_jax._masking import broadcast_mask
 
 Array = jax.Array
 
+LOSS_AGGS = ("token_mean", "seq_sum_mean", "seq_mean_token_mean")
+
 
 def group_advantages(
     rewards: Array,
@@ -63,15 +65,18 @@ def clipped_surrogate(
       logp_new, logp_old: (N, L) per-token log-probs under the current and the rollout policy.
       advantages: (N,) per rollout, broadcast over its tokens.
       token_mask: (N, L) valid tokens (or (N,) per rollout).
-      loss_agg: ``token_mean`` (mean over all valid tokens of the batch, the default, as in DAPO/veRL) or
-        ``seq_sum_mean`` (Eq. 14 literally: sum over a rollout's tokens, mean over rollouts).
+      loss_agg: one of ``LOSS_AGGS``: ``token_mean`` (mean over all valid tokens of the batch, as in
+        DAPO/veRL), ``seq_sum_mean`` (Eq. 14 literally: sum over a rollout's tokens, mean over rollouts) or
+        ``seq_mean_token_mean`` (mean over each rollout's valid tokens, then over rollouts: every rollout
+        weighs the same whatever its length; under ``token_mean`` a failure that runs the whole horizon
+        outweighs a success that stopped early).
     Returns:
       (loss, diagnostics) with ``clip_frac`` (share of valid tokens where the clipped term was chosen
       and differs), ``approx_kl`` (mean of (rho - 1) - log rho, the k3 estimator of KL(old || new)),
       and ``ratio_mean``.
     """
-    if loss_agg not in ("token_mean", "seq_sum_mean"):
-        raise ValueError(f"loss_agg must be one of ['token_mean', 'seq_sum_mean'], got {loss_agg!r}")
+    if loss_agg not in LOSS_AGGS:
+        raise ValueError(f"loss_agg must be one of {list(LOSS_AGGS)}, got {loss_agg!r}")
     mask = broadcast_mask(token_mask, logp_new)
     log_ratio = jnp.where(mask, logp_new - logp_old, 0.0)
     ratio = jnp.exp(log_ratio)
@@ -80,10 +85,15 @@ def clipped_surrogate(
     clipped = jnp.clip(ratio, 1.0 - clip_low, 1.0 + clip_high) * adv
     per_token = -jnp.minimum(unclipped, clipped)
     n_tok = jnp.maximum(jnp.sum(mask), 1)
+    per_seq = jnp.sum(jnp.where(mask, per_token, 0.0), axis=1)
     if loss_agg == "token_mean":
-        loss = jnp.sum(jnp.where(mask, per_token, 0.0)) / n_tok
+        loss = jnp.sum(per_seq) / n_tok
+    elif loss_agg == "seq_sum_mean":
+        loss = jnp.mean(per_seq)
     else:
-        loss = jnp.mean(jnp.sum(jnp.where(mask, per_token, 0.0), axis=1))
+        n_seq_tok = jnp.sum(mask, axis=1)
+        has = n_seq_tok > 0
+        loss = jnp.sum(jnp.where(has, per_seq / jnp.maximum(n_seq_tok, 1), 0.0)) / jnp.maximum(jnp.sum(has), 1)
     mean = lambda x: jnp.sum(jnp.where(mask, x, 0.0)) / n_tok  # noqa: E731
     diag = {
         "clip_frac": mean((clipped < unclipped).astype(jnp.float32)),

@@ -12,17 +12,27 @@ import numpy as np  # noqa: E402
 
 
 def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
-    """rows: per-epoch metrics (``epoch`` + scalars); evals: {epoch, success} from periodic evaluation."""
+    """rows: per-epoch metrics (``epoch`` + scalars); evals: {epoch, success, ci95[, sampled, sampled_ci95]}
+    from periodic evaluation (greedy, and the sampling policy where it was evaluated), with their CIs."""
     ep = np.asarray([r["epoch"] for r in rows])
-    panels = [("train_success", "train-rollout success (monitoring)"), ("reward", "proxy reward"),
-              ("confidence", "confidence c"), ("kl", "KL to SFT (per token)"), ("w", "fusion weight w"),
-              ("length", "effective horizon (steps)")]
-    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
+    panels = [("train_success", "train-rollout success (monitoring)"), ("reward", "reward (after KL)"),
+              ("confidence", "confidence c"), ("kl", "KL to SFT (per token)"), ("entropy", "entropy (per token)"),
+              ("clip_frac", "clip fraction"), ("active_groups", "groups with a reward spread"),
+              ("w", "fusion weight w"), ("length", "effective horizon (steps)"), ("grad_norm", "gradient norm")]
+    fig, axes = plt.subplots(3, 4, figsize=(16, 9.5))
     axes = axes.ravel()
     ax = axes[0]
+    for key, ci, label, colour in (("success", "ci95", "greedy", "C3"), ("sampled", "sampled_ci95", "sampled", "C0")):
+        pts = [e for e in evals if e.get(key) is not None]
+        if not pts:
+            continue
+        x = [e["epoch"] for e in pts]
+        ax.plot(x, [100 * e[key] for e in pts], "o-", color=colour, label=label)
+        if all(e.get(ci) for e in pts):
+            ax.fill_between(x, [100 * e[ci][0] for e in pts], [100 * e[ci][1] for e in pts], color=colour, alpha=0.15)
     if evals:
-        ax.plot([e["epoch"] for e in evals], [100 * e["success"] for e in evals], "o-", color="C3")
-    ax.set_title("eval success (%)")
+        ax.legend(fontsize=8)
+    ax.set_title("eval success (%, 95% CI)")
     ax.set_xlabel("epoch")
     for ax, (key, title) in zip(axes[1:], panels):
         if rows and key in rows[0]:

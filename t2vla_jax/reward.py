@@ -17,13 +17,16 @@ from t2vla_jax.experts import pool_statistics
 Array = jax.Array
 
 FUSION_STRATEGIES = ("minmax", "static", "max_routing", "amf", "sigmoid", "zscore")
-REWARD_MODES = ("t2vla", "local_only", "global_only", "raw_confidence", "env_success")
+REWARD_MODES = ("t2vla", "local_only", "global_only", "raw_confidence", "env_success", "random")
 # How Eq. 12 reduces the per-step KL over a rollout: "sum" as the paper writes it, or "mean" over the
 # effective horizon (length-normalised like the confidence, Eq. 3). The sum grows with the rollout's length
 # and, over 100 epochs on spatial, reached three times the batch spread of the similarity reward
 # (docs/RESULTS.md); "mean" is the ablation that tests whether that matters.
 KL_REDUCTIONS = ("sum", "mean")
-SELF_REWARD_MODES = tuple(m for m in REWARD_MODES if m != "env_success")
+# The two control arms: the oracle (the env's success, the ceiling) and a reward drawn independently of
+# everything (what parameter drift alone does to a policy under the trainer).
+CONTROL_MODES = ("env_success", "random")
+SELF_REWARD_MODES = tuple(m for m in REWARD_MODES if m not in CONTROL_MODES)
 
 
 def fusion_weight(
@@ -97,6 +100,7 @@ def hybrid_reward(
     mode: str = "t2vla",
     confidence: Array | None = None,
     env_success: Array | None = None,
+    random_reward: Array | None = None,
 ) -> Array:
     """The trajectory reward before the KL penalty, for T²VLA and the baselines, by ``mode``.
 
@@ -105,8 +109,9 @@ def hybrid_reward(
       sim_pool: (N, K) similarity to each entry of its task's pool; pool_valid (N, K) marks real entries.
       w: (N,) fusion weight of the rollout's task (``fusion_weight``).
       mode: ``t2vla`` (Eq. 10), ``local_only`` (w = 1), ``global_only`` (w = 0), ``raw_confidence``
-        (the rollout's own confidence, Appendix F; needs ``confidence``) or ``env_success`` (the oracle,
-        SimpleVLA-RL's binary reward; needs ``env_success``).
+        (the rollout's own confidence, Appendix F; needs ``confidence``), ``env_success`` (the oracle,
+        SimpleVLA-RL's binary reward; needs ``env_success``) or ``random`` (the control arm: rewards drawn
+        independently of the rollouts; needs ``random_reward``).
     Raises:
       ValueError: unknown mode, a missing input, or ``env_success`` given to a self-reward mode.
     """
@@ -124,6 +129,10 @@ def hybrid_reward(
         if confidence is None:
             raise ValueError("reward mode 'raw_confidence' needs confidence=")
         return jnp.asarray(confidence, jnp.float32)
+    if mode == "random":
+        if random_reward is None:
+            raise ValueError("reward mode 'random' needs random_reward=")
+        return jnp.asarray(random_reward, jnp.float32)
     if env_success is None:
         raise ValueError("reward mode 'env_success' needs env_success=")
     return jnp.asarray(env_success, jnp.float32)

@@ -98,6 +98,7 @@ def score_rollouts(
     n_groups: int,
     valid: Array | None = None,
     env_success: Array | None = None,
+    random_reward: Array | None = None,
 ) -> tuple[ExpertPool, Scores]:
     """Phases 2-4 of Algorithm 1 for a batch of N rollouts.
 
@@ -111,6 +112,7 @@ def score_rollouts(
       kl_coef: beta of Eq. 12; epoch: recorded in the pool.
       valid: optional (N,) rollouts to use (default all).
       env_success: (N,) success flags, only for ``cfg.mode == "env_success"`` (the oracle).
+      random_reward: (N,) rewards drawn independently of everything, only for ``cfg.mode == "random"``.
     Returns:
       The updated pool and the ``Scores``.
     """
@@ -148,7 +150,7 @@ def score_rollouts(
     w = w_task[task_ids]
     pool_valid = new_pool.valid[task_ids]
     r_sim = hybrid_reward(sim_local, sim_pool, pool_valid, w, mode=cfg.mode, confidence=confidence,
-                          env_success=env_success)
+                          env_success=env_success, random_reward=random_reward)
     # Eq. 12.
     kl_pen = jax.vmap(lambda k, m: kl_penalty(k, m, kl_coef, cfg.kl_reduce))(kl_per_step, step_mask)
     reward = r_sim - kl_pen

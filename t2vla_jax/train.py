@@ -168,8 +168,12 @@ def load_base(cfg, policy):
     return checkpoint.load_policy(cfg.base_dir, like), ActionStats.from_json(meta["action_stats"]), meta
 
 
-def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, videos: bool = True) -> dict:
-    """Evaluate and write eval/<tag>.json and .md (and a GIF of some episodes); returns the summary."""
+def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, videos: bool = True,
+                    sampler=None) -> dict:
+    """Evaluate and write eval/<tag>.json and .md (and a GIF of some episodes); returns the summary.
+    With ``sampler`` (a sampling evaluator), also the sampling policy at ``ttrl.temperature`` on the same
+    states, as the summary's ``sampled`` entry (eval/<tag>_sampled.json)."""
+    import jax
     import numpy as np
 
     from t2vla_jax import evaluate
@@ -177,18 +181,28 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
     n_videos = cfg.eval.videos if videos else 0
     if evaluator is None:
         evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                            n_videos=cfg.eval.videos)
+                                            n_videos=cfg.eval.videos, states=cfg.env.states)
     t0 = time.time()
     success, first, qpos = evaluator(params)
     success = np.asarray(success)
-    summary = evaluate.summarize(success, list(env.suite.task_names), cfg.eval.inits, env.suite.name)
+    names = list(env.suite.task_names)
+    summary = evaluate.summarize(success, names, cfg.eval.inits, env.suite.name)
     summary["tag"], summary["eval_s"] = tag, round(time.time() - t0, 2)
+    summary["states"], summary["decode"] = cfg.env.states, "greedy"
+    if sampler is not None:  # a fixed key: every evaluation of a run draws the same noise
+        sampled = np.asarray(sampler(params, cfg.ttrl.temperature, jax.random.PRNGKey(cfg.seed))[0])
+        summary["sampled"] = evaluate.summarize(sampled, names, cfg.eval.inits, env.suite.name)
+        summary["sampled"]["temperature"] = cfg.ttrl.temperature
+    summary["eval_s"] = round(time.time() - t0, 2)
     out = os.path.join(cfg.run_dir, "eval")
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, f"{tag}.json"), "w") as f:
         json.dump(summary, f, indent=1)
     with open(os.path.join(out, f"{tag}.md"), "w") as f:
-        f.write(evaluate.markdown_table(summary, f"{tag}: {cfg.policy.kind} policy on {env.suite.name}") + "\n")
+        f.write(evaluate.markdown_table(summary, f"{tag}: {cfg.policy.kind} policy on {env.suite.name}, greedy, "
+                                        f"{cfg.env.states} states") + "\n")
+        if "sampled" in summary:
+            f.write("\n" + evaluate.markdown_table(summary["sampled"], f"sampled at T = {cfg.ttrl.temperature:g}") + "\n")
     if n_videos and qpos is not None:
         idx = evaluate.video_episodes(env.n_tasks, cfg.eval.inits, n_videos)
         _videos(cfg, env, np.asarray(qpos), np.asarray(first)[idx], success[idx], tag)
@@ -215,7 +229,13 @@ def run_eval(cfg):
     env = _env(cfg)
     policy = make_policy(cfg.policy)
     params, stats, _ = load_base(cfg, policy)
-    s = evaluate_policy(cfg, env, policy, stats, params, "base")
+    sampler = None
+    if cfg.eval.sampled:
+        from t2vla_jax import evaluate
+
+        sampler = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
+                                          sample=True, states=cfg.env.states)
+    s = evaluate_policy(cfg, env, policy, stats, params, "base", sampler=sampler)
     _say(_table_line("base", s))
     from t2vla_jax.evaluate import markdown_table
 
@@ -224,9 +244,13 @@ def run_eval(cfg):
 
 
 def _table_line(tag, s):
-    o = s["overall"]
-    return (f"[eval] {tag}: {100 * o['rate']:.1f}% ({o['successes']}/{o['episodes']}, 95% CI "
-            f"[{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}]) in {s['eval_s']:.0f} s")
+    def part(o):
+        return f"{100 * o['rate']:.1f}% ({o['successes']}/{o['episodes']}, 95% CI [{100 * o['ci95'][0]:.1f}, {100 * o['ci95'][1]:.1f}])"
+
+    line = f"[eval] {tag}, {s.get('states', 'evaluation')} states: greedy {part(s['overall'])}"
+    if "sampled" in s:
+        line += f", sampled at T = {s['sampled']['temperature']:g} {part(s['sampled']['overall'])}"
+    return line + f" in {s['eval_s']:.0f} s"
 
 
 # -------------------------------------------------------------------------------------------------
@@ -259,17 +283,27 @@ def run_ttrl(cfg):
     plot_dir = os.path.join(cfg.run_dir, "plots")
     os.makedirs(plot_dir, exist_ok=True)
     evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                        n_videos=cfg.eval.videos)
+                                        n_videos=cfg.eval.videos, states=cfg.env.states)
+    sampler = None
+    if cfg.eval.sampled:
+        sampler = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
+                                          sample=True, states=cfg.env.states)
     epochs = cfg.ttrl.epochs
     every = cfg.eval.every
 
     def do_eval(epoch, st):
         tag = f"epoch_{epoch:04d}"
         videos = epoch in (0, epochs)
-        s = evaluate_policy(cfg, env, policy, stats, st.params, tag, evaluator, videos=videos)
-        host["evals"] = [e for e in host["evals"] if e["epoch"] != epoch] + [
-            {"epoch": epoch, "success": s["overall"]["rate"], "ci95": s["overall"]["ci95"]}]
-        log.write({"epoch": epoch, "eval_success": s["overall"]["rate"]}, step=epoch, prefix="eval/")
+        s = evaluate_policy(cfg, env, policy, stats, st.params, tag, evaluator, videos=videos, sampler=sampler)
+        entry = {"epoch": epoch, "success": s["overall"]["rate"], "ci95": s["overall"]["ci95"]}
+        row = {"epoch": epoch, "eval_success": s["overall"]["rate"]}
+        if "sampled" in s:
+            entry.update(sampled=s["sampled"]["overall"]["rate"], sampled_ci95=s["sampled"]["overall"]["ci95"])
+            row["eval_sampled_success"] = entry["sampled"]
+        host["evals"] = [e for e in host["evals"] if e["epoch"] != epoch] + [entry]
+        log.write(row, step=epoch, prefix="eval/")
+        if epoch:
+            _say(_table_line(f"epoch {epoch}", s))
         return s
 
     if start == 0:
@@ -339,12 +373,16 @@ def _before_after(cfg, evals, r) -> str:
     if not evals:
         return "[ttrl] no evaluation was run"
     b, a = evals[0], evals[-1]
-    lines = [f"\n{cfg.policy.kind} policy, {cfg.env.suite} ({len(cfg.env.tasks or []) or 'all'} tasks), "
+    lines = [f"\n{cfg.policy.kind} policy, {cfg.env.suite} ({cfg.env.states} states) ({len(cfg.env.tasks or []) or 'all'} tasks), "
              f"reward {cfg.reward.mode}, {cfg.ttrl.epochs} epochs:",
-             "| | epoch | eval success | 95% CI |", "| --- | ---: | ---: | --- |"]
+             "| | epoch | greedy success | 95% CI | sampled success | 95% CI |",
+             "| --- | ---: | ---: | --- | ---: | --- |"]
     for name, e in (("before", b), ("after", a)):
+        sampled = "| not evaluated | |"
+        if e.get("sampled") is not None:
+            sampled = f"| {100 * e['sampled']:.1f}% | [{100 * e['sampled_ci95'][0]:.1f}, {100 * e['sampled_ci95'][1]:.1f}] |"
         lines.append(f"| {name} | {e['epoch']} | {100 * e['success']:.1f}% | "
-                     f"[{100 * e['ci95'][0]:.1f}, {100 * e['ci95'][1]:.1f}] |")
+                     f"[{100 * e['ci95'][0]:.1f}, {100 * e['ci95'][1]:.1f}] {sampled}")
     if not math.isnan(r):
         lines.append(f"confidence-vs-success correlation of the early rollouts: r = {r:.2f}")
     return "\n".join(lines)

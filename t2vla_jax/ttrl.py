@@ -19,6 +19,8 @@ import optax
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from envs.tasks import state_offset
+from t2vla_jax.actions import GRIPPER_DIM
 from t2vla_jax.confidence import discrete_confidence, flow_confidence
 from t2vla_jax.experts import ExpertPool
 from t2vla_jax.grpo import AdaptiveKLController, clipped_surrogate
@@ -105,6 +107,28 @@ def perturb_success(success, mode, key):
     return jnp.select([mode == 1, mode == 2], [~success, noise], success)
 
 
+def scored_policy(policy, stats, token_mask: str, gripper_sign: bool):
+    """The policy as the trainer scores it. ``token_mask="acted"`` restricts log-probs, entropy, KL and so
+    the confidence and the update to the action dimensions that reach the environment (those that vary in
+    the data, and the gripper): the others are overwritten by ``ActionStats.denormalize``, so their tokens
+    are pure sampling noise in the gradient. ``gripper_sign`` scores the discrete gripper token as the sign
+    the environment reads."""
+    import dataclasses
+
+    import numpy as np
+
+    if token_mask == "all" and not gripper_sign:
+        return policy
+    fields = {}
+    if token_mask == "acted":
+        acted = np.asarray(stats.varies).copy()
+        acted[GRIPPER_DIM] = True
+        fields["acted_dims"] = tuple(int(d) for d in np.flatnonzero(acted))
+    if gripper_sign:
+        fields.update(gripper_sign=True, gripper_dim=GRIPPER_DIM)
+    return dataclasses.replace(policy, **fields)
+
+
 def epoch_keys(rng):
     """The epoch's keys, derived once from the state's: (next rng, start, rollout, update, success noise)."""
     return jax.random.split(rng, 5)
@@ -114,8 +138,9 @@ class Trainer:
     """Builds the epoch function for one (config, env, policy, action statistics)."""
 
     def __init__(self, cfg, env, policy, stats, mesh: Mesh | None = None):
-        self.cfg, self.env, self.policy, self.stats, self.mesh = cfg, env, policy, stats, mesh
         t = cfg.ttrl
+        policy = scored_policy(policy, stats, t.token_mask, t.gripper_sign)
+        self.cfg, self.env, self.policy, self.stats, self.mesh = cfg, env, policy, stats, mesh
         self.t = t
         self.chunk = executed_actions(policy)  # actions executed per policy call
         horizon = int(max(env.tasks.horizon))
@@ -128,6 +153,8 @@ class Trainer:
                              f"number of devices ({mesh.size})")
         self.scoring = scoring_config(cfg)
         self.oracle = cfg.reward.mode == "env_success"
+        self.random_reward = cfg.reward.mode == "random"
+        self.state_offset = state_offset(cfg.env.states)
         self.optimizer = make_optimizer(t, t.epochs * t.update_epochs * t.minibatches)
         self.epoch = jax.jit(self._epoch)
 
@@ -153,7 +180,7 @@ class Trainer:
         offset = jax.random.randint(k_task, (), 0, env.n_tasks)
         group_task = (offset + jnp.arange(t.groups)) % env.n_tasks  # balanced over tasks
         if t.init_source == "eval":
-            group_init = jax.random.randint(k_init, (t.groups,), 0, N_EVAL_INITS)
+            group_init = jax.random.randint(k_init, (t.groups,), 0, N_EVAL_INITS) + self.state_offset
         else:
             group_init = jnp.full((t.groups,), -1, jnp.int32)
         group_keys = jax.random.split(k_reset, t.groups)
@@ -226,9 +253,14 @@ class Trainer:
         env_success = success_within(rec["success"], lengths) & rec["valid"]
         conf = self._confidence(rec["log_prob"], chunk_mask)
         kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
+        random_reward = None
+        if self.random_reward:  # the control arm: independent of the rollouts and of everything the env says
+            key = jax.random.fold_in(epoch_keys(state.rng)[4], 1)
+            random_reward = jax.random.bernoulli(key, self.cfg.reward.random_p, lengths.shape).astype(jnp.float32)
         pool, s = score_rollouts(self.scoring, state.pool, rec["action"], lengths, conf, rec["task_ids"],
                                  rec["group_ids"], kl_steps, state.kl.value, state.epoch, n_groups=self.t.groups,
-                                 valid=rec["valid"], env_success=env_success if self.oracle else None)
+                                 valid=rec["valid"], env_success=env_success if self.oracle else None,
+                                 random_reward=random_reward)
         return pool, s, {"lengths": lengths, "chunk_mask": chunk_mask, "env_success": env_success, "conf": conf}
 
     def update_phase(self, state: TrainState, rec, chunk_mask, advantages):
@@ -257,6 +289,11 @@ class Trainer:
             "expert_success": jnp.sum(jnp.where(present, expert_success, 0.0)) / jnp.maximum(jnp.sum(present), 1),
             "pool_fill": jnp.mean(pool.valid.astype(jnp.float32)),
             "advantage_abs": jnp.mean(jnp.abs(s.advantage)), **diag,
+            # groups whose rollouts got different rewards: only those move the policy (GRPO's zero-variance
+            # groups have advantage 0)
+            "active_groups": jnp.mean(jax.ops.segment_max(jnp.abs(s.advantage), rec["group_ids"],
+                                                          num_segments=t.groups) > 0),
+            "success_advantage": jnp.sum(jnp.where(env_success, s.advantage, 0.0)) / jnp.maximum(jnp.sum(env_success), 1),
             "invalid_rollouts": jnp.sum(~rec["valid"]).astype(jnp.float32),
         }
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in

@@ -93,6 +93,23 @@ def test_eval_initial_states_are_fixed_and_sampled_ones_vary(goal):
     assert int(a.info["init_index"][0]) == 7 and int(a.info["init_index"][2]) == -1
 
 
+def test_selection_states_are_fixed_and_disjoint_from_the_evaluation_states(goal):
+    """The selection set (envs.tasks.STATE_SET_OFFSETS) is another fixed stream: reproducible, and none
+    of its first states places the objects as any evaluation state does."""
+    from envs.tasks import N_EVAL_INITS, state_offset
+
+    env = goal[0]
+    pos = jax.jit(jax.vmap(lambda i: env.sample_init(env.eval_init_rng(jnp.int32(0), i), jnp.int32(0))[0]))
+    ev = np.asarray(pos(jnp.arange(N_EVAL_INITS)))
+    sel = np.asarray(pos(jnp.arange(N_EVAL_INITS) + state_offset("selection")))
+    np.testing.assert_array_equal(sel, np.asarray(pos(jnp.arange(N_EVAL_INITS) + state_offset("selection"))))
+    gaps = np.abs(ev[:, None] - sel[None]).reshape(N_EVAL_INITS, N_EVAL_INITS, -1).max(-1)
+    assert gaps.min() > 1e-4
+    assert state_offset("evaluation") == 0
+    with pytest.raises(ValueError, match="evaluation"):
+        state_offset("test")
+
+
 def test_predicates_on_hand_set_states():
     half_cube = jnp.array([0.02, 0.02, 0.02])
     half_plate = jnp.array([0.06, 0.06, 0.005])

@@ -70,6 +70,13 @@ def test_surrogate_masks_and_aggregation():
     assert float(loss) == pytest.approx(np.mean(tok), rel=1e-6)
     seq, _ = clipped_surrogate(new, old, adv, mask, loss_agg="seq_sum_mean")
     assert float(seq) == pytest.approx((tok[0] + tok[1] + tok[2]) / 2, rel=1e-6)
+    # per rollout first: the two-token rollout and the one-token rollout weigh the same
+    per_seq, _ = clipped_surrogate(new, old, adv, mask, loss_agg="seq_mean_token_mean")
+    assert float(per_seq) == pytest.approx(((tok[0] + tok[1]) / 2 + tok[2]) / 2, rel=1e-6)
+    # a rollout with no valid token takes no part (not a zero in the mean)
+    empty = jnp.array([[True, True, False], [False, False, False]])
+    one, _ = clipped_surrogate(new, old, adv, empty, loss_agg="seq_mean_token_mean")
+    assert float(one) == pytest.approx((tok[0] + tok[1]) / 2, rel=1e-6)
     kl_want = np.mean([(x - 1) - np.log(x) for x in [r[0], r[1], 1.0]])
     assert float(diag["approx_kl"]) == pytest.approx(kl_want, rel=1e-5)
     # The same logp gives zero loss gradient direction sign: d loss / d logp_new = -A for ratio 1.
@@ -77,6 +84,21 @@ def test_surrogate_masks_and_aggregation():
     np.testing.assert_allclose(g, [[-1 / 3, -1 / 3, 0], [2 / 3, 0, 0]], rtol=1e-6)
     with pytest.raises(ValueError, match="loss_agg"):
         clipped_surrogate(new, old, adv, mask, loss_agg="sum")
+
+
+def test_length_asymmetry_of_token_mean_and_its_fix():
+    """One success that stopped after 2 tokens (A = +1) against one failure that ran 6 (A = -1): under
+    token_mean the failure carries 3x the success's weight, so the gradient's net push is negative; the
+    per-rollout mean gives the two the same weight."""
+    logp = jnp.zeros((2, 6))
+    adv = jnp.array([1.0, -1.0])
+    mask = jnp.array([[True, True, False, False, False, False], [True] * 6])
+    weight = {}
+    for agg in ("token_mean", "seq_mean_token_mean"):
+        g = jax.grad(lambda x: clipped_surrogate(x, logp, adv, mask, loss_agg=agg)[0])(logp)
+        weight[agg] = (float(-jnp.sum(g[0])), float(jnp.sum(g[1])))  # |push| on the success, the failure
+    assert weight["token_mean"] == pytest.approx((2 / 8, 6 / 8))
+    assert weight["seq_mean_token_mean"] == pytest.approx((0.5, 0.5))
 
 
 def test_adaptive_kl_controller():

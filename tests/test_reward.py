@@ -119,3 +119,17 @@ def test_jit_and_vmap():
     assert r.shape == (3, 2)
     kl = jax.jit(jax.vmap(kl_penalty, in_axes=(0, 0, None)))(jnp.ones((3, 5)), jnp.arange(5)[None] < jnp.array([[1], [2], [5]]), 1.0)
     np.testing.assert_allclose(kl, [1.0, 2.0, 5.0])
+
+
+def test_random_mode_is_the_drawn_reward_and_reads_nothing_else():
+    from t2vla_jax.reward import CONTROL_MODES, SELF_REWARD_MODES
+
+    sim, pool, valid, w = jnp.ones(3), jnp.ones((3, 2)), jnp.ones((3, 2), bool), jnp.ones(3)
+    drawn = jnp.array([1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(np.asarray(hybrid_reward(sim, pool, valid, w, mode="random", random_reward=drawn)),
+                                  np.asarray(drawn))
+    with pytest.raises(ValueError, match="random_reward"):
+        hybrid_reward(sim, pool, valid, w, mode="random")
+    with pytest.raises(ValueError, match="must not be given env_success"):
+        hybrid_reward(sim, pool, valid, w, mode="random", random_reward=drawn, env_success=drawn > 0)
+    assert "random" in CONTROL_MODES and "random" not in SELF_REWARD_MODES

@@ -9,6 +9,11 @@ between the spikes of a ragged 256-way histogram) or ``mean`` (the expected bin 
 Log-probabilities, entropies and KLs are those of the *tempered* distribution softmax(logits / T) that
 the tokens were sampled from (T = 1.6 for rollouts, as in SimpleVLA-RL), so the trainer's confidence
 (Eq. 3) and importance ratios use the sampling distribution itself.
+
+What the trainer scores can be restricted to what the environment acts on (``acted_dims``): the tokens
+of dimensions the controller never reads (roll and pitch here) carry only sampling noise, and the
+gripper, which the environment reads as its sign, can be scored as that sign (``gripper_sign``: the
+log-probability of the sampled token's half of the bins, log sum_{b: sign(b) = sign(a)} p_b).
 """
 
 from __future__ import annotations
@@ -72,9 +77,21 @@ class DiscretePolicy:
     decode_sigma: float = 2.0  # smoothing width in bins, for decode="smoothed"
     object_aux: float = 0.0  # weight of the auxiliary object-position loss in sft_loss (0: no head)
     execute: int | None = None  # actions of each chunk executed before re-planning (None: all; base.executed)
+    # the dimensions whose tokens the trainer scores (log_prob, entropy, kl); None: all of them
+    acted_dims: tuple | None = None
+    gripper_dim: int | None = None  # with gripper_sign: this dimension is scored as the sign of its action
+    gripper_sign: bool = False
 
     def __post_init__(self):
         check_execute(self.execute, self.horizon)
+        if self.acted_dims is not None and (not self.acted_dims or
+                                            any(not 0 <= d < self.action_dim for d in self.acted_dims)):
+            raise ValueError(f"acted_dims must be a non-empty tuple of dimensions in 0..{self.action_dim - 1}, "
+                             f"got {self.acted_dims!r}")
+        if self.gripper_sign and (self.gripper_dim is None or not 0 <= self.gripper_dim < self.action_dim
+                                  or self.n_bins % 2):
+            raise ValueError(f"gripper_sign needs gripper_dim in 0..{self.action_dim - 1} and an even n_bins, "
+                             f"got gripper_dim={self.gripper_dim!r}, n_bins={self.n_bins}")
         if self.n_bins < 2 or self.horizon < 1 or self.action_dim < 1:
             raise ValueError(f"policy needs n_bins >= 2, horizon >= 1, action_dim >= 1; got {self}")
         if self.decode not in DECODE_RULES:
@@ -94,10 +111,40 @@ class DiscretePolicy:
     def executed(self) -> int:
         return check_execute(self.execute, self.horizon)
 
+    def _scored_index(self):
+        """Indices of the scored tokens: those of the executed actions (the first ``executed`` of the chunk;
+        tokens are action-major) in the ``acted_dims``. Tokens never executed, or of dimensions the
+        environment ignores, are not part of what the trainer scores or updates."""
+        dims = range(self.action_dim) if self.acted_dims is None else sorted(self.acted_dims)
+        return [h * self.action_dim + d for h in range(self.executed) for d in dims]
+
     def _executed_tokens(self, x):
-        """The tokens of the executed actions (the first ``executed`` of the chunk; tokens are action-major):
-        those never executed are not part of what the trainer scores or updates."""
-        return x[:, : self.executed * self.action_dim]
+        idx = self._scored_index()
+        if idx == list(range(len(idx))):  # a prefix: a slice (the default, and the cheaper op)
+            return x[:, : len(idx)]
+        return x[:, jnp.asarray(idx)]
+
+    def _scored_logp(self, logp_all):
+        """Per-token log-probabilities over what is scored: (B, L, n_bins) -> (B, L', n_bins), with the
+        gripper's tokens (under ``gripper_sign``) as two classes (open, closed), the other slots at a log-prob
+        so low that they weigh nothing (finite, so that entropies and KLs have finite gradients)."""
+        logp_all = self._executed_tokens(logp_all)
+        if not self.gripper_sign:
+            return logp_all
+        half = self.n_bins // 2
+        two = jnp.stack([jax.nn.logsumexp(logp_all[..., :half], -1), jax.nn.logsumexp(logp_all[..., half:], -1)], -1)
+        two = jnp.concatenate([two, jnp.full(two.shape[:-1] + (self.n_bins - 2,), -1e9)], -1)
+        return jnp.where(self._gripper_tokens()[None, :, None], two, logp_all)
+
+    def _scored_tokens(self, tokens):
+        """Sampled tokens of what is scored; a gripper token (under ``gripper_sign``) becomes its class."""
+        tokens = self._executed_tokens(tokens)
+        if not self.gripper_sign:
+            return tokens
+        return jnp.where(self._gripper_tokens()[None], (tokens >= self.n_bins // 2).astype(tokens.dtype), tokens)
+
+    def _gripper_tokens(self):
+        return jnp.asarray([i % self.action_dim == self.gripper_dim for i in self._scored_index()])
 
     def init(self, rng, obs_spec):
         return self._net.init(rng, dummy_obs(obs_spec))
@@ -117,22 +164,25 @@ class DiscretePolicy:
         temp = jnp.broadcast_to(jnp.asarray(temperature, jnp.float32), (batch,))
         logp_all = self._tempered_logp(params, obs, temp)
         tokens = jax.random.categorical(rng, logp_all, axis=-1).astype(jnp.int32)
-        logp = jnp.take_along_axis(logp_all, tokens[..., None], axis=-1)[..., 0]
-        return self._chunk(tokens), SampleAux(tokens=tokens, temperature=temp, log_prob=self._executed_tokens(logp))
+        aux = SampleAux(tokens=tokens, temperature=temp)
+        return self._chunk(tokens), aux.replace(log_prob=self._token_logp(logp_all, tokens))
+
+    def _token_logp(self, logp_all, tokens):
+        scored = self._scored_logp(logp_all)
+        return jnp.take_along_axis(scored, self._scored_tokens(tokens)[..., None], axis=-1)[..., 0]
 
     def log_prob(self, params, obs, aux: SampleAux):
-        """(B, executed * A): the executed tokens' log-probabilities."""
-        logp_all = self._tempered_logp(params, obs, aux.temperature)
-        return self._executed_tokens(jnp.take_along_axis(logp_all, aux.tokens[..., None], axis=-1)[..., 0])
+        """(B, L'): the scored tokens' log-probabilities (executed actions, ``acted_dims``)."""
+        return self._token_logp(self._tempered_logp(params, obs, aux.temperature), aux.tokens)
 
     def entropy(self, params, obs, aux: SampleAux):
-        logp_all = self._executed_tokens(self._tempered_logp(params, obs, aux.temperature))
+        logp_all = self._scored_logp(self._tempered_logp(params, obs, aux.temperature))
         return -jnp.sum(jnp.exp(logp_all) * logp_all, axis=-1)
 
     def kl(self, params, ref_params, obs, aux: SampleAux):
-        """Exact per-token KL(pi_theta || pi_ref) of the tempered categoricals (executed tokens)."""
-        lp = self._executed_tokens(self._tempered_logp(params, obs, aux.temperature))
-        lq = self._executed_tokens(self._tempered_logp(ref_params, obs, aux.temperature))
+        """Exact per-token KL(pi_theta || pi_ref) of the tempered categoricals (scored tokens)."""
+        lp = self._scored_logp(self._tempered_logp(params, obs, aux.temperature))
+        lq = self._scored_logp(self._tempered_logp(ref_params, obs, aux.temperature))
         return jnp.sum(jnp.exp(lp) * (lp - lq), axis=-1)
 
     def greedy(self, params, obs):

@@ -118,9 +118,15 @@ class FlowPolicy:
     object_aux: float = 0.0  # weight of the auxiliary object-position loss in sft_loss (0: no head)
     execute: int | None = None  # actions of each chunk executed before re-planning (None: all; base.executed)
     expert: str = "mlp"  # the velocity network, one of FLOW_EXPERTS (ActionExpert for "transformer")
+    # the dimensions whose Gaussian terms the trainer scores (log_prob, entropy, kl); None: all of them
+    acted_dims: tuple | None = None
 
     def __post_init__(self):
         check_execute(self.execute, self.horizon)
+        if self.acted_dims is not None and (not self.acted_dims or
+                                            any(not 0 <= d < self.action_dim for d in self.acted_dims)):
+            raise ValueError(f"acted_dims must be a non-empty tuple of dimensions in 0..{self.action_dim - 1}, "
+                             f"got {self.acted_dims!r}")
         if self.expert not in FLOW_EXPERTS:
             raise ValueError(f"policy.flow_expert must be one of {list(FLOW_EXPERTS)}, got {self.expert!r}")
         if not self.object_aux >= 0:
@@ -137,9 +143,11 @@ class FlowPolicy:
         return check_execute(self.execute, self.horizon)
 
     def _executed_mask(self):
-        """(H, 1): the chunk's executed actions; the Gaussian terms of the others are left out of the
-        chunk's log-likelihood, entropy and KL (they were never executed)."""
-        return (jnp.arange(self.horizon) < self.executed)[:, None]
+        """(H, A): the chunk's executed actions in the ``acted_dims``; the Gaussian terms of the others are
+        left out of the chunk's log-likelihood, entropy and KL (never executed, or ignored by the env)."""
+        dims = jnp.ones((self.action_dim,), bool) if self.acted_dims is None else \
+            jnp.isin(jnp.arange(self.action_dim), jnp.asarray(self.acted_dims))
+        return (jnp.arange(self.horizon) < self.executed)[:, None] & dims[None]
 
     def init(self, rng, obs_spec):
         obs = dummy_obs(obs_spec)

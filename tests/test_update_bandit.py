@@ -1,0 +1,125 @@
+"""The trainer's update must optimise: a bandit through the production update path.
+
+The policy's chunks are scored by a reward that is a function of the sampled actions alone (the mean of
+one dimension the environment acts on), rewards become GRPO group advantages, and ``Trainer.update_phase``
+(the surrogate, the masks, the loss aggregation, the optimiser) updates the policy on the recorded samples,
+as an epoch does after its rollout. Repeated, this must raise the policy's expected reward, and lower it
+with the advantages' sign flipped; a broken sign, ratio, mask or optimiser fails one of the two.
+No MJX rollout is needed, so both policies and both sets of credit-assignment levers run in seconds.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import t2vla_jax  # noqa: F401
+from envs.env import make_suite
+from t2vla_jax import ttrl
+from t2vla_jax.actions import ActionStats
+from t2vla_jax.config import load_config
+from t2vla_jax.grpo import group_advantages
+from t2vla_jax.policies import make_policy
+
+N, C, GROUPS = 8, 2, 2  # rollouts, chunks per rollout, GRPO groups
+DIM = 0  # the rewarded action dimension (x: the controller acts on it)
+LEVERS = {
+    "paper": [],
+    "acted": ["ttrl.token_mask=acted", "ttrl.loss_agg=seq_mean_token_mean"],
+}
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_suite("goal", tasks=["press_button", "open_drawer"])[0]
+
+
+def _stats():
+    """Roll and pitch constant, the gripper binary: as ActionStats.from_actions makes them for our data."""
+    varies = jnp.array([True, True, True, False, False, True, False])
+    return ActionStats(low=-jnp.ones(7), high=jnp.ones(7), varies=varies)
+
+
+def _obs(seed):
+    rng = np.random.default_rng(seed)
+    return {"image": jnp.asarray(rng.integers(0, 255, (N, C, 32, 32, 3)), jnp.uint8),
+            "proprio": jnp.asarray(rng.normal(size=(N, C, 6)), jnp.float32),
+            "instruction": jnp.ones((N, C, 20), jnp.int32)}
+
+
+def _bandit(env, kind, levers, sign, iters):
+    """Expected reward of the policy before and after ``iters`` updates with advantages times ``sign``."""
+    extra = ["policy.kind=" + kind, "ttrl.lr=3e-3", "ttrl.entropy_coef=0", "ttrl.schedule=constant",
+             "ttrl.update_epochs=2", "ttrl.minibatches=2", "ttrl.groups=2", "ttrl.group_size=4",
+             "ttrl.temperature=1.0", *LEVERS[levers]]
+    cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", *extra])
+    policy = make_policy(cfg.policy)
+    obs_spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+    params = policy.init(jax.random.PRNGKey(0), obs_spec)
+    tr = ttrl.Trainer(cfg, env, policy, _stats())
+    state = tr.init_state(params, 0)
+    obs = _obs(0)
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
+    group_ids = jnp.repeat(jnp.arange(GROUPS), N // GROUPS)
+    mask = jnp.ones((N, C), bool)
+
+    @jax.jit
+    def sample(params, key):
+        chunk, aux = tr.policy.sample(params, flat, key, 1.0)
+        reward = chunk[..., DIM].reshape(N, -1).mean(1)  # the rollout's mean x action
+        return reward, jax.tree_util.tree_map(lambda x: x.reshape((N, C) + x.shape[1:]), aux)
+
+    def expected(params):  # many fresh samples, the same keys for every policy
+        return float(np.mean([np.asarray(sample(params, jax.random.PRNGKey(1000 + i))[0]).mean() for i in range(16)]))
+
+    update = jax.jit(tr.update_phase)
+    before = expected(state.params)
+    for i in range(iters):
+        reward, aux = sample(state.params, jax.random.PRNGKey(i))
+        adv = sign * group_advantages(reward, group_ids, GROUPS)
+        rec = {"obs": obs, "aux": aux, "log_prob": aux.log_prob}
+        params, opt_state, diag = update(state, rec, mask, adv)
+        assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(params))
+        state = state.replace(params=params, opt_state=opt_state)
+    return before, expected(state.params), diag
+
+
+@pytest.mark.parametrize("kind,levers", [("discrete", "paper"), ("discrete", "acted"), ("flow", "paper"),
+                                         ("flow", "acted")])
+def test_update_raises_a_bandit_reward_and_lowers_it_with_the_sign_flipped(env, kind, levers):
+    up0, up1, diag = _bandit(env, kind, levers, +1.0, 30)
+    down0, down1, _ = _bandit(env, kind, levers, -1.0, 30)
+    assert up0 == down0  # the same initial policy and evaluation keys
+    # the rewarded dimension lives in [-1, 1]; 30 updates at this lr move its mean by well over 0.1 (fewer can
+    # lose to the noise: the flow chain's initial noise, not the scored step, dominates a chunk's spread)
+    assert up1 - up0 > 0.1, (up0, up1)
+    assert down1 - down0 < -0.1, (down0, down1)
+    assert float(diag["approx_kl"]) > 0.0  # later minibatch steps saw a moved policy
+
+
+def test_acted_mask_leaves_ignored_dimensions_out_of_the_gradient(env):
+    """With ``token_mask: acted`` the scored tokens are those of x, y, z, yaw and the gripper only: the
+    log-probabilities the update sees have 5 of each action's 7 tokens, and the gripper's is the log of
+    its sign's total probability."""
+    cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", "ttrl.token_mask=acted",
+                             "ttrl.gripper_sign=true"])
+    policy = make_policy(cfg.policy)
+    tr = ttrl.Trainer(cfg, env, policy, _stats())
+    assert tr.policy.acted_dims == (0, 1, 2, 5, 6) and tr.policy.gripper_sign
+    obs_spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+    params = policy.init(jax.random.PRNGKey(0), obs_spec)
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), _obs(1))
+    _, aux = tr.policy.sample(params, flat, jax.random.PRNGKey(0), 1.0)
+    assert aux.log_prob.shape == (N * C, 8 * 5)
+    full = jax.nn.log_softmax(policy.logits(params, flat), -1)  # (B, 56, bins)
+    grip = full[:, 6::7]  # the gripper token of each action
+    closed = aux.tokens[:, 6::7] >= policy.n_bins // 2
+    want = jnp.where(closed, jax.nn.logsumexp(grip[..., policy.n_bins // 2:], -1),
+                     jax.nn.logsumexp(grip[..., : policy.n_bins // 2], -1))
+    np.testing.assert_allclose(np.asarray(aux.log_prob[:, 4::5]), np.asarray(want), rtol=1e-5, atol=1e-5)
+    x_tok = jnp.take_along_axis(full[:, 0::7], aux.tokens[:, 0::7, None], -1)[..., 0]
+    np.testing.assert_allclose(np.asarray(aux.log_prob[:, 0::5]), np.asarray(x_tok), rtol=1e-5, atol=1e-5)
+    # the roll token's logits do not reach the scored log-probabilities
+    g = jax.jacrev(lambda lg: tr.policy._token_logp(jax.nn.log_softmax(lg, -1), aux.tokens).sum())(
+        policy.logits(params, flat))
+    assert float(jnp.abs(g[:, 3::7]).max()) == 0.0 and float(jnp.abs(g[:, 0::7]).max()) > 0.0
