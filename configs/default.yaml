@@ -28,5 +28,5 @@ ttrl:
   epochs: 4
   groups: 2
   group_size: 4
-  lr: 1.0e-5
+  minibatches: 2
   checkpoint_every: 2

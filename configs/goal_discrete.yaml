@@ -4,6 +4,7 @@
 # docs/RESULTS.md) sees the wrist camera too, and comes from (H100, session 10):
 # python -m t2vla_jax.calibrate --suites goal --regimes discrete_full --decode mean --max-steps 12000 --eval-every 3000 \
 #     --wrist-camera --lr 6e-4 --ema-decay 0.999 --seed 2 --out bases
+inherit: paper_ttrl.yaml
 stage: ttrl
 run_dir: runs/goal_discrete
 env: {suite: goal, wrist_camera: true}

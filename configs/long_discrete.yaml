@@ -9,6 +9,7 @@
 # execute: 4, which policy.execute: null below takes, in evaluation and in the rollouts; log-probs, KL and
 # the update cover the executed actions): 71.6% [67.5, 75.4] on the CPU's 500 episodes, against 66.2% for
 # whole chunks there (63.8% on the H100). Set policy.execute: 8 to run whole chunks.
+inherit: paper_ttrl.yaml
 stage: ttrl
 run_dir: runs/long_discrete
 env: {suite: long, wrist_camera: true}

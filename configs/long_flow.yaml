@@ -3,6 +3,7 @@
 # The base (30.8% at 15000 steps, below the 50-65% band; docs/RESULTS.md) comes from (H100, session 10):
 # python -m t2vla_jax.calibrate --suites long --regimes flow_fewshot --max-steps 15000 --eval-every 3000 \
 #     --lr 6e-4 --ema-decay 0.999 --out bases
+inherit: paper_ttrl.yaml
 stage: ttrl
 run_dir: runs/long_flow
 env: {suite: long}

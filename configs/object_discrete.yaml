@@ -3,6 +3,7 @@
 # The base (80.4%, 64-pixel images, decoded by the mean) comes from:
 #   python -m t2vla_jax.calibrate --suites object --regimes discrete_full --image-size 64 \
 #       --decode mean argmax --max-steps 4000 --eval-every 1000 --out bases
+inherit: paper_ttrl.yaml
 stage: ttrl
 run_dir: runs/object_discrete
 env: {suite: object, image_size: 64}

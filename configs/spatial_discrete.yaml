@@ -1,6 +1,7 @@
 # T²VLA on the spatial suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
 # The base comes from: python -m t2vla_jax.calibrate --suites spatial --out bases
+inherit: paper_ttrl.yaml
 stage: ttrl
 run_dir: runs/spatial_discrete
 env: {suite: spatial}

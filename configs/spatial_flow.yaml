@@ -1,6 +1,7 @@
 # T²VLA on the spatial suite from the few-shot flow-matching base (pi0 settings of the paper: constant
 # lr 5e-6, clip 0.2, grad clip 1.0; exploration by the Flow-SDE noise level instead of a temperature).
 # The base comes from: python -m t2vla_jax.calibrate --suites spatial --out bases
+inherit: paper_ttrl.yaml
 stage: ttrl
 run_dir: runs/spatial_flow
 env: {suite: spatial}

@@ -110,29 +110,34 @@ class RewardConfig:
 
 @dataclasses.dataclass
 class TTRLConfig:
+    # The defaults are the engine settings under which the env-success oracle lifts the 1-shot bases
+    # (docs/RESULTS.md, "Test-time RL that improves a policy"); configs/paper_ttrl.yaml keeps the paper's.
     epochs: int = 300
-    groups: int = 16  # GRPO groups per epoch: (task, initial state) pairs
+    groups: int = 64  # GRPO groups per epoch: (task, initial state) pairs
     group_size: int = 8  # rollouts per group
-    temperature: float = 1.6  # discrete sampling temperature (flow uses policy.noise_level)
-    init_source: str = "eval"  # groups start from the tasks' fixed evaluation states, or sampled ones
-    lr: float = 5e-6
-    schedule: str = "cosine"
+    temperature: float = 1.0  # discrete sampling temperature (flow uses policy.noise_level)
+    init_source: str = "eval"  # groups start from the tasks' fixed states (env.states), or sampled ones
+    lr: float = 1e-4
+    schedule: str = "constant"
     weight_decay: float = 0.0
     clip_low: float = 0.2
     clip_high: float = 0.28
-    entropy_coef: float = 0.005
+    # an entropy bonus makes Adam take full-size steps even when no group has a reward spread (every
+    # advantage 0): 4 such steps at lr 1e-4 moved the tiny policy by ~0.6 nats per token
+    entropy_coef: float = 0.0
     grad_clip: float = 2.0
     update_epochs: int = 1
-    minibatches: int = 1
-    loss_agg: str = "token_mean"  # one of grpo.LOSS_AGGS: token_mean (DAPO/veRL), seq_sum_mean (Eq. 14), seq_mean_token_mean
+    minibatches: int = 8
+    # one of grpo.LOSS_AGGS: token_mean (DAPO/veRL), seq_sum_mean (Eq. 14), seq_mean_token_mean
+    loss_agg: str = "seq_mean_token_mean"
     # which tokens the update, the KL and the confidence score: "all", or "acted": only the dimensions the
     # environment acts on (roll and pitch, constant in the data, are never read by the controller)
-    token_mask: str = "all"
-    gripper_sign: bool = False  # discrete: score the gripper token as its sign, the only part the env reads
-    kl_coef: float = 0.02
+    token_mask: str = "acted"
+    gripper_sign: bool = True  # discrete policy: score the gripper token as its sign, all the env reads
+    kl_coef: float = 0.0
     kl_target: float = 0.04
     kl_horizon: float = 10000.0
-    adaptive_kl: bool = True
+    adaptive_kl: bool = False
     pool_size: int = 5
     idle_chunks: int = 2  # robot-stops rule: this many consecutive chunks of little motion end a rollout
     idle_threshold: float = 0.004  # metres of end-effector motion per chunk counted as "stopped"
@@ -383,8 +388,6 @@ def validate(cfg: Config) -> Config:
     _choice("ttrl.loss_agg", t.loss_agg, LOSS_AGGS)
     _choice("ttrl.token_mask", t.token_mask, TOKEN_MASKS)
     _bool("ttrl.gripper_sign", t.gripper_sign)
-    if t.gripper_sign and p.kind != "discrete":
-        raise ConfigError(f"ttrl.gripper_sign applies to the discrete policy only (policy.kind is {p.kind!r})")
     n = t.groups * t.group_size
     if n % t.minibatches:
         raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")

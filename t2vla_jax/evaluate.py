@@ -43,7 +43,8 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i).
 
     ``states`` names the set of fixed initial states (``envs.tasks.STATE_SET_OFFSETS``): "evaluation"
-    for reported numbers, "selection" for everything that chooses.
+    for reported numbers, "selection" for everything that chooses; ``evaluate(..., offset=...)`` takes
+    another set's offset with the same compiled program.
 
     ``sample=True`` evaluates the sampling policy instead of the greedy one: ``evaluate(params,
     temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level).
@@ -53,13 +54,13 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)
-    inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks) + state_offset(states)
+    inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks)
     video_idx = jnp.asarray(video_episodes(n_tasks, n_inits, n_videos), jnp.int32)
 
     @jax.jit
-    def evaluate(params, temperature=1.0, key=jax.random.PRNGKey(0)):
+    def evaluate(params, temperature=1.0, key=jax.random.PRNGKey(0), offset=state_offset(states)):
         keys = jax.random.split(jax.random.PRNGKey(0), tasks.shape[0])  # unused: the inits are fixed
-        state = jax.vmap(env.reset_to)(keys, tasks, inits)
+        state = jax.vmap(env.reset_to)(keys, tasks, inits + offset)
         _, rec = rollout(env, policy, params, stats, state, key, n_chunks=n_chunks, greedy=not sample,
                          temperature=temperature, record_qpos=n_videos > 0, execute=chunk)
         limit = horizon_chunks(state.info["horizon"], chunk, n_chunks) * chunk

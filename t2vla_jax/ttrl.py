@@ -124,8 +124,10 @@ def scored_policy(policy, stats, token_mask: str, gripper_sign: bool):
         acted = np.asarray(stats.varies).copy()
         acted[GRIPPER_DIM] = True
         fields["acted_dims"] = tuple(int(d) for d in np.flatnonzero(acted))
-    if gripper_sign:
+    if gripper_sign and hasattr(policy, "gripper_sign"):  # the flow policy scores Gaussian terms: no sign
         fields.update(gripper_sign=True, gripper_dim=GRIPPER_DIM)
+    if not fields:
+        return policy
     return dataclasses.replace(policy, **fields)
 
 

@@ -23,7 +23,7 @@ STEPS = 16  # two chunks of 8
 
 def tiny_overrides(**extra):
     base = {"env.tasks": "[press_button, open_drawer]", "env.max_steps": STEPS, "ttrl.groups": 2,
-            "ttrl.group_size": 2, "ttrl.epochs": 3, "eval.inits": 2, "eval.videos": 0, "seed": 0}
+            "ttrl.group_size": 2, "ttrl.minibatches": 1, "ttrl.epochs": 3, "eval.inits": 2, "eval.videos": 0, "seed": 0}
     base.update(extra)
     return [f"{k}={v}" for k, v in base.items()]
 
@@ -308,8 +308,8 @@ def test_epoch_runs_and_updates(self_trainer):
 
 def test_epoch_executing_half_of_each_chunk(env, base):
     """``policy.execute: 4`` (a base calibrated with ``--execute 4``): the trainer re-plans every 4 actions,
-    so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is one of the 28 executed
-    tokens of a call, and the epoch's lengths come in whole calls of 4 steps."""
+    so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is one of a call's executed
+    tokens (of the acted dimensions), and the epoch's lengths come in whole calls of 4 steps."""
     import dataclasses
 
     cfg0, policy, params, stats = base
@@ -318,7 +318,8 @@ def test_epoch_executing_half_of_each_chunk(env, base):
     state = tr.init_state(params, 0)
     assert (tr.chunk, tr.n_chunks) == (4, 4)
     rec = jax.jit(tr.rollout_phase)(state)
-    assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, 28) and rec["kl"].shape == (4, 4)
+    scored = 4 * len(tr.policy.acted_dims)  # the 4 executed actions' tokens of the dimensions the env acts on
+    assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, scored) and rec["kl"].shape == (4, 4)
     new, m, ex = tr.epoch(state, 0)
     assert bool(m["finite"]) and not _leaves_equal(new.params, state.params)
     assert np.all(np.asarray(ex["length"]) % 4 == 0) and np.all(np.asarray(ex["length"]) <= 16)
@@ -426,6 +427,7 @@ def test_one_update_moves_log_probs_with_the_advantage(env, base):
     cfg0, policy, params, stats = base
     cfg = load_config(None, tiny_overrides(**{"ttrl.lr": 1e-3, "ttrl.entropy_coef": 0.0}))
     tr = ttrl.Trainer(cfg, env, policy, stats)
+    policy = tr.policy  # as the trainer scores it (acted tokens, the gripper as its sign)
     state = tr.init_state(params, 0)
     n, c = 4, 2
     rng = np.random.default_rng(1)

@@ -35,7 +35,7 @@ def setup(tmp_path_factory):
     meta = {"policy": cfg.to_dict()["policy"], "action_stats": ActionStats.from_actions(acts).to_json()}
     checkpoint.save_policy(str(root / "base"), params, meta)
     overrides = ["stage=ttrl", "progress=false", "env.tasks=[press_button, open_drawer]", "env.max_steps=16",
-                 f"ttrl.epochs={EPOCHS}", "ttrl.groups=2", "ttrl.group_size=2", "ttrl.checkpoint_every=1",
+                 f"ttrl.epochs={EPOCHS}", "ttrl.groups=2", "ttrl.group_size=2", "ttrl.minibatches=1", "ttrl.checkpoint_every=1",
                  "ttrl.keep_checkpoints=2", "eval.inits=2", "eval.every=3", "eval.videos=0",
                  f"ttrl.base={root / 'base'}", "ttrl.lr=1e-3"]
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "xla_cache"))

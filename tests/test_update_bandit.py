@@ -23,9 +23,9 @@ from t2vla_jax.policies import make_policy
 
 N, C, GROUPS = 8, 2, 2  # rollouts, chunks per rollout, GRPO groups
 DIM = 0  # the rewarded action dimension (x: the controller acts on it)
-LEVERS = {
-    "paper": [],
-    "acted": ["ttrl.token_mask=acted", "ttrl.loss_agg=seq_mean_token_mean"],
+LEVERS = {  # the paper's scoring (every token, token-mean loss) and the trainer's defaults
+    "paper": ["ttrl.token_mask=all", "ttrl.gripper_sign=false", "ttrl.loss_agg=token_mean"],
+    "acted": ["ttrl.token_mask=acted", "ttrl.gripper_sign=true", "ttrl.loss_agg=seq_mean_token_mean"],
 }
 
 

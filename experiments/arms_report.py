@@ -1,0 +1,162 @@
+"""Read the run folders of a multi-arm, multi-seed test-time RL experiment and report it.
+
+    python -m experiments.arms_report ROOT [--out-json FILE] [--figure-dir DIR]
+
+A run folder is ``ROOT/<label>`` as ``experiments/run_arms.sh`` writes it; labels ending in ``_s<seed>``
+are seeds of one arm (``spatial_oracle_s0``, ``spatial_oracle_s1`` -> arm ``spatial_oracle``). For every
+run: greedy and sampled success (with Wilson 95% intervals) at each evaluation, and the training curves
+(train-rollout success, clip fraction, approximate KL, entropy, reward); for every arm: the mean over
+seeds at the last evaluation and how many seeds' intervals lie wholly above the base's. One figure per
+suite (arms side by side), a Markdown table on stdout, everything as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import re
+import sys
+
+CURVES = ("train_success", "clip_frac", "approx_kl", "entropy", "reward", "kl")
+
+
+def load_run(folder: str) -> dict | None:
+    evals = []
+    for path in sorted(glob.glob(os.path.join(folder, "eval", "epoch_*.json"))):
+        with open(path) as f:
+            s = json.load(f)
+        e = {"epoch": int(re.findall(r"epoch_(\d+)", path)[-1]), "greedy": s["overall"]["rate"],
+             "greedy_ci95": s["overall"]["ci95"], "episodes": s["overall"]["episodes"], "states": s.get("states")}
+        if "sampled" in s:
+            e.update(sampled=s["sampled"]["overall"]["rate"], sampled_ci95=s["sampled"]["overall"]["ci95"])
+        evals.append(e)
+    if not evals:
+        return None
+    rows = []
+    metrics = os.path.join(folder, "metrics.jsonl")
+    if os.path.exists(metrics):
+        with open(metrics) as f:
+            rows = [json.loads(line) for line in f if line.strip()]
+    rows = [r for r in rows if "loss" in r]
+    cfg = {}
+    if os.path.exists(os.path.join(folder, "config.yaml")):
+        import yaml
+
+        with open(os.path.join(folder, "config.yaml")) as f:
+            cfg = yaml.safe_load(f)
+    return {"evals": evals, "curves": {k: [r.get(k) for r in rows] for k in CURVES},
+            "epochs_done": len(rows), "suite": cfg.get("env", {}).get("suite"),
+            "mode": cfg.get("reward", {}).get("mode"), "base": cfg.get("ttrl", {}).get("base")}
+
+
+def arm_of(label: str) -> tuple[str, int | None]:
+    m = re.match(r"(.+)_s(\d+)$", label)
+    return (m.group(1), int(m.group(2))) if m else (label, None)
+
+
+def summarize(runs: dict) -> dict:
+    arms: dict = {}
+    for label, run in runs.items():
+        arm, seed = arm_of(label)
+        arms.setdefault(arm, {"suite": run["suite"], "mode": run["mode"], "base": run["base"], "seeds": {}})
+        arms[arm]["seeds"][seed] = run
+    for arm in arms.values():
+        lasts = [r["evals"][-1] for r in arm["seeds"].values()]
+        firsts = [r["evals"][0] for r in arm["seeds"].values()]
+        arm["base_greedy"] = firsts[0]["greedy"]
+        arm["base_greedy_ci95"] = firsts[0]["greedy_ci95"]
+        arm["base_sampled"] = firsts[0].get("sampled")
+        arm["last_epoch"] = [e["epoch"] for e in lasts]
+        arm["greedy_mean"] = sum(e["greedy"] for e in lasts) / len(lasts)
+        arm["greedy_per_seed"] = [e["greedy"] for e in lasts]
+        if all("sampled" in e for e in lasts):
+            arm["sampled_mean"] = sum(e["sampled"] for e in lasts) / len(lasts)
+            arm["sampled_per_seed"] = [e["sampled"] for e in lasts]
+        hi = arm["base_greedy_ci95"][1]
+        lo = arm["base_greedy_ci95"][0]
+        arm["seeds_above_base_ci"] = sum(e["greedy_ci95"][0] > hi for e in lasts)
+        arm["seeds_below_base_ci"] = sum(e["greedy_ci95"][1] < lo for e in lasts)
+        arm["n_seeds"] = len(lasts)
+    return arms
+
+
+def markdown(arms: dict) -> str:
+    lines = ["| arm | suite | reward | seeds | epochs | base greedy | greedy after (mean; per seed) | "
+             "base sampled | sampled after (mean) | seeds with CI above / below the base's |",
+             "| --- | --- | --- | ---: | --- | ---: | --- | ---: | ---: | --- |"]
+    for name, a in sorted(arms.items()):
+        per = ", ".join(f"{100 * g:.1f}" for g in a["greedy_per_seed"])
+        samp = f"{100 * a['sampled_mean']:.1f}%" if "sampled_mean" in a else "-"
+        bs = f"{100 * a['base_sampled']:.1f}%" if a.get("base_sampled") is not None else "-"
+        lines.append(f"| {name} | {a['suite']} | {a['mode']} | {a['n_seeds']} | {sorted(set(a['last_epoch']))} | "
+                     f"{100 * a['base_greedy']:.1f}% [{100 * a['base_greedy_ci95'][0]:.1f}, "
+                     f"{100 * a['base_greedy_ci95'][1]:.1f}] | {100 * a['greedy_mean']:.1f}% ({per}) | {bs} | {samp} | "
+                     f"{a['seeds_above_base_ci']} / {a['seeds_below_base_ci']} of {a['n_seeds']} |")
+    return "\n".join(lines)
+
+
+def figure(arms: dict, suite: str, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("greedy", "greedy success (%)"), ("sampled", "sampled success (%)")] + [(k, k) for k in CURVES]
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
+    axes = axes.ravel()
+    for i, (name, a) in enumerate(sorted((n, a) for n, a in arms.items() if a["suite"] == suite)):
+        colour = f"C{i}"
+        for j, run in enumerate(a["seeds"].values()):
+            lab = name if j == 0 else None
+            for ax, key in zip(axes[:2], ("greedy", "sampled")):
+                pts = [e for e in run["evals"] if key in e]
+                if pts:
+                    ax.errorbar([e["epoch"] for e in pts], [100 * e[key] for e in pts],
+                                yerr=[[100 * (e[key] - e[key + "_ci95"][0]) for e in pts],
+                                      [100 * (e[key + "_ci95"][1] - e[key]) for e in pts]],
+                                color=colour, marker="o", capsize=2, alpha=0.8, label=lab)
+            for ax, key in zip(axes[2:], CURVES):
+                ys = run["curves"].get(key) or []
+                if ys and all(y is not None for y in ys):
+                    ax.plot(range(1, len(ys) + 1), ys, color=colour, lw=1, alpha=0.8, label=lab)
+    for ax, (_, title) in zip(axes, panels):
+        ax.set_title(title)
+        ax.set_xlabel("epoch")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"test-time RL arms on {suite} (each line one seed; bars: Wilson 95% CI)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("root")
+    p.add_argument("--out-json", default=None)
+    p.add_argument("--figure-dir", default=None)
+    args = p.parse_args(argv)
+    runs = {}
+    for folder in sorted(glob.glob(os.path.join(args.root, "*", ""))):
+        run = load_run(folder)
+        if run is not None:
+            runs[os.path.basename(os.path.dirname(folder))] = run
+    if not runs:
+        print(f"no run folder with evaluations under {args.root}", file=sys.stderr)
+        return 2
+    arms = summarize(runs)
+    print(markdown(arms))
+    if args.out_json:
+        with open(args.out_json, "w") as f:
+            json.dump({"arms": {k: {kk: vv for kk, vv in v.items() if kk != "seeds"} for k, v in arms.items()},
+                       "runs": runs}, f, indent=1)
+    if args.figure_dir:
+        os.makedirs(args.figure_dir, exist_ok=True)
+        for suite in sorted({a["suite"] for a in arms.values()}):
+            figure(arms, suite, os.path.join(args.figure_dir, f"arms_{suite}.png"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
