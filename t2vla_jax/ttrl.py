@@ -7,7 +7,7 @@
     -> adaptive KL coefficient -> scalar metrics
 
 The env's success enters only (a) the ``env_success`` oracle's reward and horizon and (b) the monitoring
-metrics. ``success_transform`` (0 identity, 1 negation, 2 coin flips) exists so the no-leak test can
+metrics; the ``random`` control arm's reward is drawn independently of everything. ``success_transform`` (0 identity, 1 negation, 2 coin flips) exists so the no-leak test can
 corrupt it and check that nothing in a self-reward mode changes.
 """
 
