@@ -227,7 +227,18 @@ def write_index(out: str) -> dict:
             # why SFT stopped (band, budget, schedule); null for bases made before it was recorded
             "stopped": calib.get("stopped"),
             "curve": calib["curve"]}
-    with open(os.path.join(out, "bases.json"), "w") as f:
+    # the success on both sets of initial states (experiments.record_base_sets) is not in the folders:
+    # keep it for every base that is still the one it was measured on (same steps and success)
+    old_path = os.path.join(out, "bases.json")
+    if os.path.exists(old_path):
+        with open(old_path) as f:
+            old = json.load(f)
+        for suite, regimes in index.items():
+            for regime, entry in regimes.items():
+                prev = old.get(suite, {}).get(regime, {})
+                if (prev.get("steps"), prev.get("success")) == (entry["steps"], entry["success"]):
+                    entry.update({k: prev[k] for k in ("selection", "evaluation") if k in prev})
+    with open(old_path, "w") as f:
         json.dump(index, f, indent=1)
     return index
 

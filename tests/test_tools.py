@@ -115,6 +115,24 @@ def test_write_index_reads_every_base_folder(tmp_path):
     assert index["object"]["discrete_full"]["augment_px"] == 2  # the shift every base had before the option
 
 
+def test_write_index_keeps_both_state_sets_of_an_unchanged_base(tmp_path):
+    """The selection/evaluation records (experiments.record_base_sets) survive a rebuild of the index, but
+    not for a base that was remade since (other steps or success)."""
+    _fake_base(tmp_path / "spatial_discrete_1shot", "spatial", "discrete_1shot", 0.25, 1500)
+    _fake_base(tmp_path / "goal_discrete_1shot", "goal", "discrete_1shot", 0.28, 1500)
+    index = write_index(str(tmp_path))
+    sets = {"selection": {"success": 0.26}, "evaluation": {"success": 0.25}}
+    index["spatial"]["discrete_1shot"].update(sets)
+    index["goal"]["discrete_1shot"].update(sets)
+    with open(tmp_path / "bases.json", "w") as f:
+        json.dump(index, f)
+    with open(tmp_path / "goal_discrete_1shot" / "eval.json", "w") as f:  # goal's base was remade
+        json.dump({"overall": {"rate": 0.3, "ci95": [0.26, 0.34]}}, f)
+    again = write_index(str(tmp_path))
+    assert again["spatial"]["discrete_1shot"]["selection"] == {"success": 0.26}
+    assert "selection" not in again["goal"]["discrete_1shot"]
+
+
 def test_shipped_bases_index_matches_their_folders(tmp_path):
     with open(os.path.join(ROOT, "bases", "bases.json")) as f:
         shipped = json.load(f)
