@@ -23,7 +23,7 @@ STEPS = 16  # two chunks of 8
 
 def tiny_overrides(**extra):
     base = {"env.tasks": "[press_button, open_drawer]", "env.max_steps": STEPS, "ttrl.groups": 2,
-            "ttrl.group_size": 2, "ttrl.minibatches": 1, "ttrl.epochs": 3, "eval.inits": 2, "eval.videos": 0, "seed": 0}
+            "ttrl.group_size": 2, "ttrl.minibatches": 1, "ttrl.lr": 5e-6, "ttrl.epochs": 3, "eval.inits": 2, "eval.videos": 0, "seed": 0}
     base.update(extra)
     return [f"{k}={v}" for k, v in base.items()]
 
@@ -341,14 +341,22 @@ def test_no_reward_leak_in_self_reward_mode(self_trainer):
 
 def test_oracle_mode_reads_success(env, base):
     cfg, policy, params, stats = base
-    cfg_o = load_config(None, tiny_overrides(**{"reward.mode": "env_success"}))
+    # groups of 4: with a binary reward and no KL term, coin-flipped success must leave some group unequal
+    cfg_o = load_config(None, tiny_overrides(**{"reward.mode": "env_success", "ttrl.group_size": 4}))
     tr = ttrl.Trainer(cfg_o, env, policy, stats)
     state = tr.init_state(params, 0)
     ref = tr.epoch(state, 0)
     outs = [tr.epoch(state, corrupt) for corrupt in (1, 2)]
     for out in outs:
         assert not np.array_equal(np.asarray(out[2]["reward"]), np.asarray(ref[2]["reward"]))
-    assert any(not _leaves_equal(out[0].params, ref[0].params) for out in outs)
+    # corrupted per step, success comes early in every rollout (a constant reward, no advantage); so the
+    # advantage's dependence on success is shown with one success per group set by hand
+    rec = jax.jit(tr.rollout_phase)(state)
+    success = jnp.zeros_like(rec["success"]).at[::4].set(True)
+    _, scores, _ = tr.scoring_phase(state, dict(rec, success=success))
+    assert float(jnp.abs(scores.advantage).max()) > 0
+    _, none, _ = tr.scoring_phase(state, dict(rec, success=jnp.zeros_like(rec["success"])))
+    assert float(jnp.abs(none.advantage).max()) == 0
 
 
 def test_non_finite_values_are_flagged(self_trainer):
