@@ -171,8 +171,8 @@ def load_base(cfg, policy):
 def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, videos: bool = True,
                     sampler=None) -> dict:
     """Evaluate and write eval/<tag>.json and .md (and a GIF of some episodes); returns the summary.
-    With ``sampler`` (a sampling evaluator), also the sampling policy at ``ttrl.temperature`` on the same
-    states, as the summary's ``sampled`` entry (eval/<tag>_sampled.json)."""
+    With ``sampler`` (``_sampler``), also the sampling policy at ``ttrl.temperature`` on the same states, as
+    the summary's ``sampled`` entry."""
     import jax
     import numpy as np
 
@@ -187,8 +187,7 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
     success = np.asarray(success)
     names = list(env.suite.task_names)
     summary = evaluate.summarize(success, names, cfg.eval.inits, env.suite.name)
-    summary["tag"], summary["eval_s"] = tag, round(time.time() - t0, 2)
-    summary["states"], summary["decode"] = cfg.env.states, "greedy"
+    summary["tag"], summary["states"] = tag, cfg.env.states
     if sampler is not None:  # a fixed key: every evaluation of a run draws the same noise
         sampled = np.asarray(sampler(params, cfg.ttrl.temperature, jax.random.PRNGKey(cfg.seed))[0])
         summary["sampled"] = evaluate.summarize(sampled, names, cfg.eval.inits, env.suite.name)
@@ -207,6 +206,16 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
         idx = evaluate.video_episodes(env.n_tasks, cfg.eval.inits, n_videos)
         _videos(cfg, env, np.asarray(qpos), np.asarray(first)[idx], success[idx], tag)
     return summary
+
+
+def _sampler(cfg, env, policy, stats):
+    """The sampling evaluator on the run's states when ``eval.sampled`` asks for it, else None."""
+    if not cfg.eval.sampled:
+        return None
+    from t2vla_jax import evaluate
+
+    return evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
+                                   sample=True, states=cfg.env.states)
 
 
 def _videos(cfg, env, qpos, first, success, tag, stride: int = 2):
@@ -229,13 +238,7 @@ def run_eval(cfg):
     env = _env(cfg)
     policy = make_policy(cfg.policy)
     params, stats, _ = load_base(cfg, policy)
-    sampler = None
-    if cfg.eval.sampled:
-        from t2vla_jax import evaluate
-
-        sampler = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                          sample=True, states=cfg.env.states)
-    s = evaluate_policy(cfg, env, policy, stats, params, "base", sampler=sampler)
+    s = evaluate_policy(cfg, env, policy, stats, params, "base", sampler=_sampler(cfg, env, policy, stats))
     _say(_table_line("base", s))
     from t2vla_jax.evaluate import markdown_table
 
@@ -284,10 +287,7 @@ def run_ttrl(cfg):
     os.makedirs(plot_dir, exist_ok=True)
     evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
                                         n_videos=cfg.eval.videos, states=cfg.env.states)
-    sampler = None
-    if cfg.eval.sampled:
-        sampler = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                          sample=True, states=cfg.env.states)
+    sampler = _sampler(cfg, env, policy, stats)
     epochs = cfg.ttrl.epochs
     every = cfg.eval.every
 
