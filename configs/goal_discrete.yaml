@@ -1,7 +1,7 @@
 # T²VLA on the goal suite from the discrete base trained on full demonstrations (GPU; paper shapes:
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
 # The base (80.0% at 9000 steps, inside the 80-92% band; seeds 0 and 1 of the recipe gave 78.6% and 78.4%;
-# docs/RESULTS.md) sees the wrist camera too, and comes from (H100, session 10):
+# docs/RESULTS.md) sees the wrist camera too, and comes from (H100, 2026-12-13 (130d189)):
 # python -m t2vla_jax.calibrate --suites goal --regimes discrete_full --decode mean --max-steps 12000 --eval-every 3000 \
 #     --wrist-camera --lr 6e-4 --ema-decay 0.999 --seed 2 --out bases
 inherit: paper_ttrl.yaml

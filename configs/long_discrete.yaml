@@ -2,10 +2,10 @@
 # 16 groups x 8 rollouts, temperature 1.6, lr 5e-6 cosine, clip [0.2, 0.28], grad clip 2.0, beta 0.02).
 # The base (6000 SFT steps, below the 80-92% band; docs/RESULTS.md) is the larger backbone (size base),
 # sees the wrist camera too, was trained with the auxiliary object-position loss (weight 0.3), and comes
-# from (H100, session 13; that run was cut by its time budget after the 9000-step evaluation):
+# from (H100, 2026-12-14 (ca76b15); that run was cut by its time budget after the 9000-step evaluation):
 # python -m t2vla_jax.calibrate --suites long --regimes discrete_full --size base --decode mean --max-steps 12000 \
 #     --eval-every 3000 --wrist-camera --lr 6e-4 --ema-decay 0.999 --object-aux 0.3 --seed 1 --out bases
-# Since session 14 it executes 4 of each chunk's 8 actions before re-planning (its policy.json records
+# Since 2026-12-14 (5d6222a) it executes 4 of each chunk's 8 actions before re-planning (its policy.json records
 # execute: 4, which policy.execute: null below takes, in evaluation and in the rollouts; log-probs, KL and
 # the update cover the executed actions): 71.6% [67.5, 75.4] on the CPU's 500 episodes, against 66.2% for
 # whole chunks there (63.8% on the H100). Set policy.execute: 8 to run whole chunks.

@@ -1,6 +1,6 @@
 # T²VLA on the long suite from the few-shot flow-matching base (pi0 settings of the paper: constant
 # lr 5e-6, clip 0.2, grad clip 1.0; exploration by the Flow-SDE noise level instead of a temperature).
-# The base (30.8% at 15000 steps, below the 50-65% band; docs/RESULTS.md) comes from (H100, session 10):
+# The base (30.8% at 15000 steps, below the 50-65% band; docs/RESULTS.md) comes from (H100, 2026-12-13 (130d189)):
 # python -m t2vla_jax.calibrate --suites long --regimes flow_fewshot --max-steps 15000 --eval-every 3000 \
 #     --lr 6e-4 --ema-decay 0.999 --out bases
 inherit: paper_ttrl.yaml
