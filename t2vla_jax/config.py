@@ -22,6 +22,7 @@ SCHEDULES = ("cosine", "constant")
 # that results are reported on, or 50 others (another seed stream) for everything that chooses.
 STATE_SETS = ("evaluation", "selection")  # envs.tasks.STATE_SET_OFFSETS
 TOKEN_MASKS = ("all", "acted")
+CONFIDENCE_TEMPERATURES = ("sampling", "one")
 
 
 @dataclasses.dataclass
@@ -51,6 +52,13 @@ class PolicyConfig:
     # flow only: the velocity network, "mlp" (per action step, on its query feature) or "transformer"
     # (pi0-style action expert: the noisy actions attend to each other and to every backbone token)
     flow_expert: str = "mlp"
+    # flow only: what c_flow (Eq. 5) averages per chunk. "sde": Eq. 4, the log-likelihood of the stochastic
+    # denoising step (at sampling time a function of the injected noise alone); "mode": the executed chunk's
+    # Gaussian log-density around the deterministic chunk; "draws": its kernel density among
+    # flow_confidence_draws fresh samples (bandwidth flow_confidence_bandwidth, normalised action units)
+    flow_confidence: str = "sde"
+    flow_confidence_draws: int = 4
+    flow_confidence_bandwidth: float = 0.1
     keypoints: int = 0  # spatial-softmax keypoint tokens of the image encoder (0: patch tokens only)
     # SFT: weight of an auxiliary loss that predicts the plan step's object positions from the backbone's
     # features (0: off, no extra head; > 0 needs demos that record `objects`)
@@ -106,6 +114,9 @@ class RewardConfig:
     per_batch_advantage: bool = False
     kl_reduce: str = "sum"  # Eq. 12 as written; "mean" divides the KL sum by the effective horizon
     random_p: float = 0.5  # mode "random" (the control arm): each rollout's reward is Bernoulli(random_p)
+    # what DTW compares: "actions" (the policy's normalised actions, the paper's) or "ee" (the end-effector
+    # path and the gripper command)
+    space: str = "actions"
 
 
 @dataclasses.dataclass
@@ -139,6 +150,12 @@ class TTRLConfig:
     kl_horizon: float = 10000.0
     adaptive_kl: bool = False
     pool_size: int = 5
+    # the effective horizon T_i of self-reward rollouts: robot_stop (DESIGN.md), fixed (the task's horizon),
+    # or first_success (the paper-literal cut; it READS THE ENV'S SUCCESS, so it leaks: measurement only)
+    horizon: str = "robot_stop"
+    # the log-probs the discrete confidence averages: at the sampling temperature ("sampling") or at T = 1
+    confidence_temperature: str = "sampling"
+    record_rollouts: bool = False  # write <run_dir>/rollouts/epoch_NNNN.npz, one row per rollout
     idle_chunks: int = 2  # robot-stops rule: this many consecutive chunks of little motion end a rollout
     idle_threshold: float = 0.004  # metres of end-effector motion per chunk counted as "stopped"
     checkpoint_every: int = 10
@@ -296,7 +313,8 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.policies.backbone import MAX_KEYPOINTS
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
-    from t2vla_jax.policies.flow import FLOW_EXPERTS
+    from t2vla_jax.policies.flow import FLOW_CONFIDENCES, FLOW_EXPERTS
+    from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
     from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
     from t2vla_jax.grpo import LOSS_AGGS
 
@@ -331,6 +349,9 @@ def validate(cfg: Config) -> Config:
     _int("policy.denoise_steps", p.denoise_steps, *DENOISE_STEPS_RANGE)
     _float("policy.noise_level", p.noise_level, 0, open_lo=True)
     _choice("policy.flow_expert", p.flow_expert, FLOW_EXPERTS)
+    _choice("policy.flow_confidence", p.flow_confidence, FLOW_CONFIDENCES)
+    _int("policy.flow_confidence_draws", p.flow_confidence_draws, 1, 64)
+    _float("policy.flow_confidence_bandwidth", p.flow_confidence_bandwidth, 0, open_lo=True)
     _int("policy.keypoints", p.keypoints, 0, MAX_KEYPOINTS)
     _float("policy.object_aux", p.object_aux, 0)
     _choice("policy.object_frame", p.object_frame, OBJECT_FRAMES)
@@ -369,6 +390,7 @@ def validate(cfg: Config) -> Config:
     _choice("reward.kl_reduce", r.kl_reduce, KL_REDUCTIONS)
     _bool("reward.per_batch_advantage", r.per_batch_advantage)
     _float("reward.random_p", r.random_p, 0, 1)
+    _choice("reward.space", r.space, tuple(SIMILARITY_SPACES))
 
     t = cfg.ttrl
     _int("ttrl.epochs", t.epochs, 0)
@@ -388,6 +410,9 @@ def validate(cfg: Config) -> Config:
     _choice("ttrl.loss_agg", t.loss_agg, LOSS_AGGS)
     _choice("ttrl.token_mask", t.token_mask, TOKEN_MASKS)
     _bool("ttrl.gripper_sign", t.gripper_sign)
+    _choice("ttrl.horizon", t.horizon, HORIZONS)
+    _choice("ttrl.confidence_temperature", t.confidence_temperature, CONFIDENCE_TEMPERATURES)
+    _bool("ttrl.record_rollouts", t.record_rollouts)
     n = t.groups * t.group_size
     if n % t.minibatches:
         raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")
@@ -422,6 +447,7 @@ def describe() -> str:
         "stage": STAGES, "policy.kind": POLICY_KINDS, "policy.size": POLICY_SIZES,
         "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES, "ttrl.loss_agg": LOSS_AGGS,
         "env.states": STATE_SETS, "ttrl.token_mask": TOKEN_MASKS,
+        "ttrl.confidence_temperature": CONFIDENCE_TEMPERATURES,
     }
     lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))
     lines.append("reward.mode, reward.fusion, reward.similarity, env.suite: see README (validated on load)")

@@ -19,7 +19,7 @@ def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
               ("confidence", "confidence c"), ("kl", "KL to SFT (per token)"), ("entropy", "entropy (per token)"),
               ("clip_frac", "clip fraction"), ("active_groups", "groups with a reward spread"),
               ("w", "fusion weight w"), ("length", "effective horizon (steps)"), ("grad_norm", "gradient norm")]
-    fig, axes = plt.subplots(3, 4, figsize=(16, 9.5))
+    fig, axes = plt.subplots(3, 5, figsize=(20, 9.5))
     axes = axes.ravel()
     ax = axes[0]
     for key, ci, label, colour in (("success", "ci95", "greedy", "C3"), ("sampled", "sampled_ci95", "sampled", "C0")):
@@ -43,6 +43,15 @@ def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
     if rows:
         ax.plot(ep, [r["kl_coef"] for r in rows])
     ax.set_title("KL coefficient beta")
+    ax = axes[len(panels) + 2]
+    for key, label in (("conf_success_r", "pooled"), ("conf_success_r_within", "within group")):
+        if rows and key in rows[0]:
+            ax.plot(ep, [r[key] for r in rows], lw=1.2, label=label)
+            ax.legend(fontsize=8)
+    ax.axhline(0, color="gray", lw=0.6)
+    ax.set_title("r(confidence, success) (monitoring)")
+    for ax in axes[len(panels) + 3:]:
+        ax.axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -65,3 +65,52 @@ def read_jsonl(path: str) -> list[dict]:
                 except json.JSONDecodeError:  # a line cut by a kill
                     break
     return out
+
+
+ROLLOUTS_DIR = "rollouts"
+
+
+def write_rollouts(run_dir: str, epoch: int, columns: dict) -> str:
+    """One epoch's per-rollout record, ``<run_dir>/rollouts/epoch_NNNN.npz`` (numpy arrays, one row per
+    rollout; ``chunk_logp`` has one column per chunk, nan past the effective horizon)."""
+    import numpy as np
+
+    path = os.path.join(run_dir, ROLLOUTS_DIR, f"epoch_{epoch:04d}.npz")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    cols = {k: np.asarray(v) for k, v in columns.items()}
+    cols["epoch"] = np.full(len(cols["task"]), epoch, np.int32)
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, **cols)
+    os.replace(tmp, path)  # a kill leaves the previous epochs' files whole
+    return path
+
+
+def read_rollouts(run_dir: str, as_frame: bool = False):
+    """Every epoch's record of a run folder concatenated: a dict of arrays, or (``as_frame``, pandas
+    installed) a DataFrame with one row per rollout and ``chunk_logp`` as one array per row::
+
+        df = read_rollouts("runs/x", as_frame=True)
+    """
+    import glob
+
+    import numpy as np
+
+    files = sorted(glob.glob(os.path.join(run_dir, ROLLOUTS_DIR, "epoch_*.npz")))
+    files = [f for f in files if not f.endswith(".tmp.npz")]
+    if not files:
+        raise FileNotFoundError(f"no per-rollout records in {os.path.join(run_dir, ROLLOUTS_DIR)} "
+                                f"(run with ttrl.record_rollouts=true)")
+    parts = [dict(np.load(f)) for f in files]
+    width = max(p["chunk_logp"].shape[1] for p in parts)
+    for p in parts:  # runs whose epochs differ in chunks (never, today) would still concatenate
+        pad = width - p["chunk_logp"].shape[1]
+        p["chunk_logp"] = np.pad(p["chunk_logp"], ((0, 0), (0, pad)), constant_values=np.nan)
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    if not as_frame:
+        return cols
+    import pandas as pd
+
+    chunk = cols.pop("chunk_logp")
+    df = pd.DataFrame(cols)
+    df["chunk_logp"] = list(chunk)
+    return df

@@ -143,7 +143,8 @@ def check_base_matches(cfg, meta: dict):
     # discrete greedy decoding rule used for evaluation, the frame of the SFT-only object target, the
     # actions executed per chunk).
     diff = {k: v for k, v in diff.items()
-            if k not in ("noise_level", "decode", "decode_sigma", "object_frame", "execute")}
+            if k not in ("noise_level", "decode", "decode_sigma", "object_frame", "execute", "flow_confidence",
+                         "flow_confidence_draws", "flow_confidence_bandwidth")}
     if diff:
         raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
                          f"(field: (base, config)): {diff}")
@@ -264,9 +265,12 @@ def run_ttrl(cfg):
     from t2vla_jax import evaluate, plots, ttrl
     from t2vla_jax.checkpoint import TrainCheckpoints
     from t2vla_jax.policies import make_policy
-    from t2vla_jax.runlog import MetricsLog, read_jsonl
+    from t2vla_jax.runlog import MetricsLog, read_jsonl, write_rollouts
 
     env = _env(cfg)
+    if cfg.ttrl.horizon == "first_success" and cfg.reward.mode != "env_success":
+        _say("[ttrl] WARNING: ttrl.horizon=first_success cuts every rollout at the env's first success: the "
+             "self-reward then reads success (a leak, for measuring the paper-literal setup only)")
     policy = make_policy(cfg.policy)
     params, stats, _ = load_base(cfg, policy)
     mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
@@ -329,6 +333,8 @@ def run_ttrl(cfg):
                              f"{'epoch ' + str(last) if last is not None else 'none (the base policy)'} in "
                              f"{ckpts.directory}")
         state = new_state
+        if cfg.ttrl.record_rollouts:
+            write_rollouts(cfg.run_dir, epoch + 1, jax.device_get(extras["rollouts"]))
         row = {"epoch": epoch + 1, **{k: float(v) for k, v in metrics.items() if k != "finite"}, "epoch_s": dt}
         log.write(row, step=epoch + 1, prefix="train/")
         if epoch == start or epoch + 1 == epochs:

@@ -1,7 +1,8 @@
 """The T²VLA test-time RL epoch (Algorithm 1) as one jitted, pure function of the ``TrainState``.
 
     sample G groups (task, initial state) x N rollouts -> MJX rollout with action chunks (rollout.py)
-    -> effective horizon (robot-stops rule; the oracle uses first success) -> confidence (Eq. 3 / Eq. 5)
+    -> effective horizon (ttrl.horizon, robot-stops by default; the oracle uses first success)
+    -> confidence (Eq. 3 / Eq. 5; ttrl.confidence_temperature, policy.flow_confidence)
     -> local experts, pool, DTW, hybrid reward, KL penalty, group advantages (scoring.py, Eqs. 6-13)
     -> clipped-surrogate updates (Eq. 14) with an entropy bonus, grad-norm clip, AdamW + schedule
     -> adaptive KL coefficient -> scalar metrics
@@ -136,6 +137,67 @@ def epoch_keys(rng):
     return jax.random.split(rng, 5)
 
 
+# What DTW compares (reward.space), and its feature width: the policy's normalised executed actions (the
+# paper's), or the end-effector path (metres) with the gripper command, which ignores how an action was
+# tokenised and what the controller did not follow.
+SIMILARITY_SPACES = {"actions": 7, "ee": 4}
+# The effective horizon T_i of a self-reward rollout (ttrl.horizon): the robot-stops rule, the task's full
+# horizon, or the paper-literal cut at the first success, which READS THE ENV'S SUCCESS (a leak, for
+# measuring how much the paper's setup leans on it; never a default, and outside the no-leak test).
+HORIZONS = ("robot_stop", "fixed", "first_success")
+
+
+def effective_chunks(rule, rec, chunk, limit, idle_chunks, idle_threshold):
+    """(N,) chunks of each rollout that count, by ``rule`` (one of HORIZONS)."""
+    if rule == "first_success":
+        return first_success_chunks(rec["success"], chunk, limit)
+    if rule == "fixed":
+        return limit
+    return robot_stop_chunks(rec["motion"], idle_chunks, idle_threshold, limit)
+
+
+def similarity_features(rec, space):
+    """(N, T, F) per-step features DTW compares (``SIMILARITY_SPACES``)."""
+    if space == "ee":
+        return jnp.concatenate([rec["ee"], rec["action"][..., GRIPPER_DIM:GRIPPER_DIM + 1]], axis=-1)
+    return rec["action"]
+
+
+def masked_pearson(x, y, mask):
+    """Pearson r of x and y over ``mask`` (0 when either is constant there)."""
+    m = mask.astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(m), 1.0)
+    x, y = x.astype(jnp.float32), y.astype(jnp.float32)
+    dx = (x - jnp.sum(m * x) / n) * m
+    dy = (y - jnp.sum(m * y) / n) * m
+    den = jnp.sqrt(jnp.sum(dx * dx) * jnp.sum(dy * dy))
+    return jnp.where(den > 0, jnp.sum(dx * dy) / jnp.maximum(den, 1e-12), 0.0)
+
+
+def within_group(x, group_ids, mask, n_groups):
+    """x minus its group's mean over ``mask``: what is left once the (task, initial state) is known."""
+    m = mask.astype(jnp.float32)
+    x = x.astype(jnp.float32)
+    mean = jax.ops.segment_sum(m * x, group_ids, n_groups) / jnp.maximum(jax.ops.segment_sum(m, group_ids, n_groups), 1)
+    return x - mean[group_ids]
+
+
+def rollout_columns(rec, s, aux, chunk_terms):
+    """The per-rollout record of one epoch (``ttrl.record_rollouts``): one value (or one row per chunk) per
+    rollout. ``success`` is the monitoring copy; nothing here feeds back into the reward."""
+    chunk_mask = aux["chunk_mask"]
+    per_chunk = jnp.mean(chunk_terms, axis=-1)
+    return {
+        "task": rec["task_ids"], "init": rec["init_ids"], "group": rec["group_ids"],
+        "length": aux["lengths"], "valid": rec["valid"], "success": aux["outcome"],
+        "success_in_horizon": aux["env_success"],
+        "confidence": aux["conf"], "chunk_logp": jnp.where(chunk_mask, per_chunk, jnp.nan),
+        "r_local": s.sim_local, "r_global": jnp.max(jnp.where(aux["pool_valid"], s.sim_pool, -jnp.inf), axis=-1),
+        "w": s.fusion_w[rec["task_ids"]], "kl_penalty": s.kl_penalty, "reward": s.reward,
+        "advantage": s.advantage,
+    }
+
+
 class Trainer:
     """Builds the epoch function for one (config, env, policy, action statistics)."""
 
@@ -165,7 +227,8 @@ class Trainer:
         return TrainState(
             params=params, ref_params=jax.tree_util.tree_map(jnp.copy, params),
             opt_state=self.optimizer.init(params),
-            pool=ExpertPool.empty(self.env.n_tasks, self.t.pool_size, self.t_max, 7),
+            pool=ExpertPool.empty(self.env.n_tasks, self.t.pool_size, self.t_max,
+                                  SIMILARITY_SPACES[self.cfg.reward.space]),
             kl=AdaptiveKLController.create(self.t.kl_coef, self.t.kl_target, self.t.kl_horizon),
             rng=jax.random.PRNGKey(seed), epoch=jnp.int32(0))
 
@@ -190,12 +253,34 @@ class Trainer:
         task_ids, init_ids, keys = rep(group_task), rep(group_init), rep(group_keys)
         group_ids = rep(jnp.arange(t.groups))
         state = jax.vmap(self.env.reset_to)(keys, task_ids, init_ids)
-        return self._constrain(state), task_ids, group_ids
+        return self._constrain(state), task_ids, group_ids, init_ids
 
-    def _confidence(self, log_prob, chunk_mask):
+    def confidence_terms(self, params, rec, key):
+        """(N, C, L) the per-token (discrete) or per-chunk (flow, L = 1) log-likelihoods confidence averages:
+        the recorded ones (at the sampling temperature; Eq. 4 for the flow), re-scored at T = 1
+        (``ttrl.confidence_temperature: one``), or the flow's policy-dependent chunk density
+        (``policy.flow_confidence``: mode / draws)."""
+        if self.cfg.policy.kind != "discrete":
+            if self.policy.confidence == "sde":
+                return rec["log_prob"]
+            n, c = rec["log_prob"].shape[:2]
+            flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+            obs = jax.tree_util.tree_map(flat, rec["obs"])
+            executed = rec["action"].reshape(n * c, self.chunk, -1)
+            return self.policy.chunk_confidence(params, obs, executed, key).reshape(n, c, 1)
+        if self.t.confidence_temperature == "sampling":
+            return rec["log_prob"]
+        n, c = rec["log_prob"].shape[:2]
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        obs = jax.tree_util.tree_map(flat, rec["obs"])
+        aux = jax.tree_util.tree_map(flat, rec["aux"])
+        aux = aux.replace(temperature=jnp.ones_like(aux.temperature))
+        return self.policy.log_prob(params, obs, aux).reshape(n, c, -1)
+
+    def _confidence(self, terms, chunk_mask):
         if self.cfg.policy.kind == "discrete":
-            return jax.vmap(discrete_confidence)(log_prob, chunk_mask)
-        return jax.vmap(flow_confidence)(log_prob[..., 0], chunk_mask)
+            return jax.vmap(discrete_confidence)(terms, chunk_mask)
+        return jax.vmap(flow_confidence)(terms[..., 0], chunk_mask)
 
     def _update(self, state: TrainState, rec, chunk_mask, advantages, key):
         """PPO-style passes over the batch: ``update_epochs`` x ``minibatches`` clipped-surrogate steps."""
@@ -234,17 +319,15 @@ class Trainer:
         """Phase 1: sample the groups and roll them out; the effective horizons."""
         t, chunk = self.t, self.chunk
         _, k_start, k_roll, _, k_noise = epoch_keys(state.rng)
-        start, task_ids, group_ids = self._start_states(k_start)
+        start, task_ids, group_ids, init_ids = self._start_states(k_start)
         _, rec = rollout(self.env, self.policy, state.params, self.stats, start, k_roll, n_chunks=self.n_chunks,
                          temperature=t.temperature, ref_params=state.ref_params)
         rec["success"] = perturb_success(rec["success"], success_transform, k_noise)  # monitoring / oracle only
         rec = sanitize_rollouts(rec)
         limit = horizon_chunks(start.info["horizon"], chunk, self.n_chunks)
-        if self.oracle:
-            n_valid = first_success_chunks(rec["success"], chunk, limit)
-        else:
-            n_valid = robot_stop_chunks(rec["motion"], t.idle_chunks, t.idle_threshold, limit)
-        rec.update(task_ids=task_ids, group_ids=group_ids, n_valid=n_valid)
+        n_valid = effective_chunks("first_success" if self.oracle else t.horizon, rec, chunk, limit,
+                                   t.idle_chunks, t.idle_threshold)
+        rec.update(task_ids=task_ids, group_ids=group_ids, init_ids=init_ids, n_valid=n_valid, limit=limit)
         return rec
 
     def scoring_phase(self, state: TrainState, rec):
@@ -253,17 +336,21 @@ class Trainer:
         lengths = rec["n_valid"] * chunk
         chunk_mask = (jnp.arange(self.n_chunks)[None] < rec["n_valid"][:, None]) & rec["valid"][:, None]
         env_success = success_within(rec["success"], lengths) & rec["valid"]
-        conf = self._confidence(rec["log_prob"], chunk_mask)
+        outcome = success_within(rec["success"], rec["limit"] * chunk) & rec["valid"]  # over the task's horizon
+        terms = self.confidence_terms(state.params, rec, jax.random.fold_in(epoch_keys(state.rng)[4], 2))
+        conf = self._confidence(terms, chunk_mask)
         kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
         random_reward = None
         if self.random_reward:  # the control arm: independent of the rollouts and of everything the env says
             key = jax.random.fold_in(epoch_keys(state.rng)[4], 1)
             random_reward = jax.random.bernoulli(key, self.cfg.reward.random_p, lengths.shape).astype(jnp.float32)
-        pool, s = score_rollouts(self.scoring, state.pool, rec["action"], lengths, conf, rec["task_ids"],
+        pool, s = score_rollouts(self.scoring, state.pool, similarity_features(rec, self.cfg.reward.space),
+                                 lengths, conf, rec["task_ids"],
                                  rec["group_ids"], kl_steps, state.kl.value, state.epoch, n_groups=self.t.groups,
                                  valid=rec["valid"], env_success=env_success if self.oracle else None,
                                  random_reward=random_reward)
-        return pool, s, {"lengths": lengths, "chunk_mask": chunk_mask, "env_success": env_success, "conf": conf}
+        return pool, s, {"lengths": lengths, "chunk_mask": chunk_mask, "env_success": env_success, "conf": conf,
+                         "outcome": outcome, "terms": terms, "pool_valid": pool.valid[rec["task_ids"]]}
 
     def update_phase(self, state: TrainState, rec, chunk_mask, advantages):
         k_upd = epoch_keys(state.rng)[3]
@@ -297,6 +384,10 @@ class Trainer:
                                                           num_segments=t.groups) > 0),
             "success_advantage": jnp.sum(jnp.where(env_success, s.advantage, 0.0)) / jnp.maximum(jnp.sum(env_success), 1),
             "invalid_rollouts": jnp.sum(~rec["valid"]).astype(jnp.float32),
+            # monitoring of the paper's claim that confidence tracks success better as training goes on
+            "conf_success_r": masked_pearson(conf, aux["outcome"], rec["valid"]),
+            "conf_success_r_within": masked_pearson(*(within_group(x, rec["group_ids"], rec["valid"], t.groups)
+                                                      for x in (conf, aux["outcome"])), rec["valid"]),
         }
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in
                                     (s.reward, s.advantage, diag["loss"], diag["grad_norm"])]))
@@ -306,5 +397,6 @@ class Trainer:
                          rng=rng, epoch=state.epoch + 1)
         extras = {"confidence": conf, "success": env_success, "task_id": task_ids, "length": lengths,
                   "expert_index": s.expert_index, "expert_present": present, "actions": rec["action"],
-                  "reward": s.reward, "advantage": s.advantage}
+                  "reward": s.reward, "advantage": s.advantage,
+                  "rollouts": rollout_columns(rec, s, aux, aux["terms"])}
         return new, metrics, extras

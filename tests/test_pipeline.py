@@ -325,7 +325,7 @@ def test_epoch_executing_half_of_each_chunk(env, base):
     assert np.all(np.asarray(ex["length"]) % 4 == 0) and np.all(np.asarray(ex["length"]) <= 16)
 
 
-def test_no_reward_leak_in_self_reward_mode(self_trainer):
+def test_no_reward_leak_in_self_reward_mode(self_trainer, tmp_path):
     """Corrupting the env's success (negation, coin flips) changes nothing a self-reward epoch computes."""
     tr, state = self_trainer
     ref = tr.epoch(state, 0)
@@ -337,6 +337,60 @@ def test_no_reward_leak_in_self_reward_mode(self_trainer):
             np.testing.assert_array_equal(np.asarray(out[2][k]), np.asarray(ref[2][k]))
     # ... while the monitoring signal itself did change (the corruption is real)
     assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
+    _assert_record_blind_to_success(tr, state, ref)
+    _assert_record_round_trip(tr, ref[2]["rollouts"], tmp_path)
+
+
+def _assert_record_round_trip(tr, columns, tmp_path):
+    """The per-rollout record of an epoch: one row per rollout, written per epoch and read back whole."""
+    from t2vla_jax import runlog
+
+    cols = jax.device_get(columns)
+    n = tr.n_rollouts
+    assert all(np.asarray(v).shape[0] == n for v in cols.values())
+    assert np.asarray(cols["chunk_logp"]).shape == (n, tr.n_chunks)
+    for e in (1, 2):
+        runlog.write_rollouts(str(tmp_path), e, cols)
+    back = runlog.read_rollouts(str(tmp_path))
+    assert back["task"].shape == (2 * n,) and sorted(set(back["epoch"].tolist())) == [1, 2]
+    np.testing.assert_array_equal(back["advantage"][:n], np.asarray(cols["advantage"]))
+    with pytest.raises(FileNotFoundError, match="record_rollouts"):
+        runlog.read_rollouts(str(tmp_path / "none"))
+
+
+def _assert_record_blind_to_success(tr, state, ref):
+    """The per-rollout record under corrupted success: only its monitoring columns may change."""
+    monitoring = {"success", "success_in_horizon"}
+    for corrupt in (1, 2):
+        rec = tr.epoch(state, corrupt)[2]["rollouts"]
+        for k, v in ref[2]["rollouts"].items():
+            if k not in monitoring:
+                np.testing.assert_array_equal(np.asarray(rec[k]), np.asarray(v), err_msg=k)
+
+
+@pytest.mark.parametrize("kind", ["discrete", "flow"])
+def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
+    """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
+    over the end-effector path; for the flow policy the policy-dependent ``draws`` confidence): corrupting
+    success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
+    first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
+    cfg, policy, params, stats = base
+    extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.confidence_temperature": "one"}
+    if kind == "flow":
+        extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
+    cfg_v = load_config(None, tiny_overrides(**extra))
+    pol = make_policy(cfg_v.policy)
+    par = params if kind == "discrete" else pol.init(jax.random.PRNGKey(0), _obs_spec())
+    tr = ttrl.Trainer(cfg_v, env, pol, stats)
+    state = tr.init_state(par, 0)
+    ref = tr.epoch(state, 0)
+    for corrupt in (1, 2):
+        out = tr.epoch(state, corrupt)
+        assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
+    _assert_record_blind_to_success(tr, state, ref)
+    assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
+    # the fixed horizon counts every chunk; the end-effector pool stores 4 features a step
+    assert np.all(np.asarray(ref[2]["rollouts"]["length"]) == STEPS) and ref[0].pool.actions.shape[-1] == 4
 
 
 def test_oracle_mode_reads_success(env, base):
@@ -451,3 +505,35 @@ def test_one_update_moves_log_probs_with_the_advantage(env, base):
     delta = (policy.log_prob(new_params, flat, aux) - policy.log_prob(params, flat, aux)).reshape(n, -1).mean(1)
     delta = np.asarray(delta)
     assert delta[[0, 2]].mean() > 0 > delta[[1, 3]].mean(), delta
+
+
+def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
+    """The diagnosis batch: every variant's column is there, one value per rollout, and only the columns
+    that read success by design (the outcome, the first-success horizon) change when success is corrupted."""
+    from t2vla_jax import diagnose
+
+    cfg, policy, params, stats = base
+    cfg_d = load_config(None, tiny_overrides(**{"ttrl.group_size": 4, "ttrl.lr": 0}))
+    trainer, probe, empty_pools = diagnose.build_probe(cfg_d, env, policy, stats)
+    state = trainer.init_state(params, 0)
+    _, pools, ref = probe(state, empty_pools())
+    n = trainer.n_rollouts
+    names = set(ref)
+    for tok in diagnose.DISCRETE_TOKENS:
+        for temp in ("T", "T1"):
+            for hor in ("robot_stop", "fixed", "first_success"):
+                assert f"confidence/{tok}@{temp}/{hor}" in names
+    assert {f"similarity/{v}" for v in diagnose.SIMILARITY_VARIANTS} <= names
+    assert all(np.asarray(v).shape == (n,) for v in ref.values())
+    reads_success = {"success", "length/first_success"} | {k for k in names if k.endswith("/first_success")}
+    for corrupt in (1, 2):
+        out = probe(state, empty_pools(), corrupt)[2]
+        for k in names - reads_success:
+            np.testing.assert_array_equal(np.asarray(out[k]), np.asarray(ref[k]), err_msg=k)
+    cols = {k: np.asarray(v) for k, v in ref.items()}
+    cols["success"] = np.arange(n) % 4 == 0  # a hand-set outcome per group: every statistic is defined
+    rep = diagnose.report(cols, n_boot=20)
+    assert rep["confidence/acted_sign@T/first_success"]["leaks"] and not rep["confidence/trainer"]["leaks"]
+    assert 0.0 <= rep["confidence/trainer"]["within_group_auroc"] <= 1.0
+    best = diagnose.best_variant(rep, "confidence/")
+    assert best is not None and not best.endswith("first_success")

@@ -18,5 +18,7 @@ def make_policy(cfg, vocab_size: int | None = None):
         return FlowPolicy(horizon=cfg.horizon, action_dim=7, denoise_steps=cfg.denoise_steps,
                           noise_level=cfg.noise_level, size=cfg.size, vocab_size=vocab,
                           keypoints=cfg.keypoints, object_aux=cfg.object_aux, execute=cfg.execute,
-                          expert=cfg.flow_expert)
+                          expert=cfg.flow_expert, confidence=cfg.flow_confidence,
+                          confidence_draws=cfg.flow_confidence_draws,
+                          confidence_bandwidth=cfg.flow_confidence_bandwidth)
     raise ValueError(f"policy.kind must be one of ['discrete', 'flow'], got {cfg.kind!r}")

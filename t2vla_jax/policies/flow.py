@@ -11,17 +11,27 @@ which keeps the ODE's marginals; its Gaussian log-likelihood summed over (h, d) 
 log-likelihood (Eq. 4). The stochastic step index is drawn per chunk from 1..K-1 (sigma is infinite at
 t = 1) and recorded, with x_k and x_{k+1}, in ``SampleAux``. Evaluation (``greedy``) runs the noiseless
 ODE from the noise mean (zeros), so it is deterministic.
+
+Confidence. At sampling time the Eq. 4 term is scored with the same parameters and the same fixed sigma
+that drew the step, so x^{k+1} - mean = std * noise and the recorded ``log_prob`` is a function of the
+injected noise and the random step index alone: it does not depend on theta or the observation. It is
+kept as the trainer's likelihood (``confidence="sde"``); ``chunk_confidence`` gives a policy-dependent
+score instead, the log-density at the executed actions of a Gaussian kernel density estimate
+(``kde_chunk_loglik``, bandwidth ``confidence_bandwidth``) around reference chunks of the same observation:
+``"mode"`` the deterministic greedy chunk (one Gaussian around the mode), ``"draws"``
+``confidence_draws`` fresh samples of the policy's own sampling chain.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from t2vla_jax.confidence import gaussian_chunk_loglik
+from t2vla_jax.confidence import gaussian_chunk_loglik, kde_chunk_loglik
 from t2vla_jax.policies.backbone import Backbone, BackboneConfig, ObjectHead, object_aux_loss
 from t2vla_jax.policies.base import SampleAux, check_execute, dummy_obs
 
@@ -33,6 +43,8 @@ def _time_embedding(t, dim: int = 16):
 
 
 FLOW_EXPERTS = ("mlp", "transformer")
+# "sde": the recorded Eq. 4 log_prob; "mode" / "draws": FlowPolicy.chunk_confidence (module docstring)
+FLOW_CONFIDENCES = ("sde", "mode", "draws")
 
 
 class ActionExpert(nn.Module):
@@ -120,6 +132,9 @@ class FlowPolicy:
     expert: str = "mlp"  # the velocity network, one of FLOW_EXPERTS (ActionExpert for "transformer")
     # the dimensions whose Gaussian terms the trainer scores (log_prob, entropy, kl); None: all of them
     acted_dims: tuple | None = None
+    confidence: str = "sde"  # the chunk confidence, one of FLOW_CONFIDENCES (see chunk_confidence)
+    confidence_draws: int = 4  # reference samples of the "draws" confidence
+    confidence_bandwidth: float = 0.1  # the kernel std of the "mode" / "draws" confidence
 
     def __post_init__(self):
         check_execute(self.execute, self.horizon)
@@ -135,6 +150,14 @@ class FlowPolicy:
             raise ValueError(f"policy.denoise_steps must be >= 2 (one step is stochastic), got {self.denoise_steps}")
         if self.noise_level <= 0:
             raise ValueError(f"policy.noise_level must be > 0, got {self.noise_level}")
+        if self.confidence not in FLOW_CONFIDENCES:
+            raise ValueError(f"policy.flow_confidence must be one of {list(FLOW_CONFIDENCES)}, "
+                             f"got {self.confidence!r}")
+        if isinstance(self.confidence_draws, bool) or not isinstance(self.confidence_draws, numbers.Integral) \
+                or self.confidence_draws < 1:
+            raise ValueError(f"policy.flow_confidence_draws must be an integer >= 1, got {self.confidence_draws!r}")
+        if not self.confidence_bandwidth > 0:
+            raise ValueError(f"policy.flow_confidence_bandwidth must be > 0, got {self.confidence_bandwidth}")
         object.__setattr__(self, "_net", _FlowNet(BackboneConfig(self.size, self.vocab_size, self.horizon, self.keypoints),
                                                   self.action_dim, self.object_aux > 0, self.expert))
 
@@ -194,14 +217,46 @@ class FlowPolicy:
         """``temperature`` is accepted for the protocol; the exploration noise is ``noise_level``."""
         del temperature
         batch = obs["proprio"].shape[0]
-        k_noise, k_step, k_sde = jax.random.split(rng, 3)
         feat = self._net.apply(params, obs, method=_FlowNet.encode)
-        x1 = jax.random.normal(k_noise, (batch, self.horizon, self.action_dim))
-        step = jax.random.randint(k_step, (batch,), 1, self.denoise_steps)
-        chunk, x_k, x_next = self._denoise(params, feat, x1, k_sde, step)
+        chunk, x_k, x_next, step = self._sample_chain(params, feat, rng, batch)
         aux = SampleAux(x_k=x_k, x_next=x_next, step=step, temperature=jnp.ones((batch,)))
         aux = aux.replace(log_prob=self._loglik(params, feat, aux))
         return chunk, aux
+
+    def _sample_chain(self, params, feat, rng, batch):
+        """One draw of the sampling chain on encoded features: (chunk, x_k, x_next, step)."""
+        k_noise, k_step, k_sde = jax.random.split(rng, 3)
+        x1 = jax.random.normal(k_noise, (batch, self.horizon, self.action_dim))
+        step = jax.random.randint(k_step, (batch,), 1, self.denoise_steps)
+        chunk, x_k, x_next = self._denoise(params, feat, x1, k_sde, step)
+        return chunk, x_k, x_next, step
+
+    def chunk_confidence(self, params, obs, executed, rng):
+        """Policy-dependent log-density (B,) of the executed chunks under ``confidence`` ("mode" or "draws").
+
+        obs: a batched obs dict (B, ...); executed: (B, E, A) the executed normalised actions (E =
+        ``self.executed``, the first E of each chunk); rng: the key of the "draws" samples (unused by
+        "mode"). The reference chunks are the greedy chunk ("mode", M = 1) or ``confidence_draws`` fresh
+        samples of the sampling chain from the same observation ("draws"); the executed entries in
+        ``_executed_mask`` (the acted dims) are scored by ``kde_chunk_loglik`` with bandwidth
+        ``confidence_bandwidth``.
+        """
+        if self.confidence == "sde":
+            raise ValueError("the sde confidence is the recorded log_prob (Eq. 4) and has no separate "
+                             "chunk_confidence; set policy.flow_confidence to 'mode' or 'draws'")
+        e = self.executed
+        executed = jnp.asarray(executed)
+        if executed.ndim != 3 or executed.shape[1:] != (e, self.action_dim):
+            raise ValueError(f"executed must be (B, {e}, {self.action_dim}), got {executed.shape}")
+        if self.confidence == "mode":
+            draws = self.greedy(params, obs)[:, None]  # (B, 1, H, A)
+        else:
+            batch = obs["proprio"].shape[0]
+            feat = self._net.apply(params, obs, method=_FlowNet.encode)
+            keys = jax.random.split(rng, self.confidence_draws)
+            chunks = jax.vmap(lambda k: self._sample_chain(params, feat, k, batch)[0])(keys)  # (M, B, H, A)
+            draws = jnp.swapaxes(chunks, 0, 1)
+        return kde_chunk_loglik(executed, draws[:, :, :e], self.confidence_bandwidth, self._executed_mask()[:e])
 
     def _loglik(self, params, feat, aux):
         mean, std = self._sde_step(params, feat, aux.x_k, aux.step)

@@ -1,0 +1,79 @@
+"""One table of several ``python -m t2vla_jax.diagnose`` outputs: base x variant, within-group AUROC and
+top-1 lift with their 95% bootstrap intervals, and whether the go/no-go line is reached.
+
+    python -m experiments.diagnose_report ROOT [--variants confidence/trainer ...] [--out-json FILE]
+
+ROOT holds one folder per base with its ``diagnose.json`` (``experiments/diagnose_bases.sh`` writes it so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+
+DEFAULT_VARIANTS = (
+    "confidence/all@T/robot_stop",  # the paper's Eq. 3 (every token, sampling temperature)
+    "confidence/acted@T/robot_stop",
+    "confidence/acted_sign@T/robot_stop",
+    "confidence/acted_sign@T1/robot_stop",
+    "confidence/acted_sign@T/fixed",
+    "confidence/acted_sign@T/first_success",  # leaks: the paper-literal horizon
+    "confidence/sde/robot_stop", "confidence/mode/robot_stop", "confidence/draws/robot_stop",  # flow
+    "similarity/dtw_actions_per_task", "similarity/dtw_actions_fixed",
+    "similarity/euclidean_actions_per_task", "similarity/dtw_ee_per_task",
+    "advantage/trainer",
+)
+
+
+def _cell(r: dict) -> str:
+    a, (alo, ahi) = r["within_group_auroc"], r["within_group_auroc_ci95"]
+    lift, (llo, lhi) = 100 * r["top1_lift"], r["top1_lift_ci95"]
+    mark = " **go**" if r["carries_signal"] and not r["leaks"] else ""
+    return f"{a:.2f} [{alo:.2f}, {ahi:.2f}] / {lift:+.1f} [{100 * llo:+.1f}, {100 * lhi:+.1f}]{mark}"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("root")
+    p.add_argument("--variants", nargs="*", default=list(DEFAULT_VARIANTS))
+    p.add_argument("--out-json", default=None)
+    args = p.parse_args(argv)
+    files = sorted(glob.glob(os.path.join(args.root, "*", "diagnose.json")))
+    if not files:
+        print(f"no */diagnose.json under {args.root}", file=sys.stderr)
+        return 2
+    docs = {os.path.basename(os.path.dirname(f)): json.load(open(f)) for f in files}
+    out = {}
+    print("within-group AUROC [95% CI] / top-1 lift in points [95% CI]; **go**: AUROC >= 0.65 and lift >= +10\n")
+    for name, doc in docs.items():
+        for temp, rep in doc["results"].items():
+            key = f"{name} (T = {temp})" if doc["kind"] == "discrete" else f"{name} (noise {temp})"
+            any_rep = next(iter(rep.values()))
+            print(f"### {key}: {doc['policy']}, {doc['suite']}, {doc['states']} states, {any_rep['rollouts']} "
+                  f"rollouts in {any_rep['groups']} groups ({any_rep['mixed_groups']} with both outcomes), "
+                  f"success {100 * any_rep['success_rate']:.1f}%\n")
+            print("| variant | AUROC / lift | pooled r | partial r given length |")
+            print("| --- | --- | ---: | ---: |")
+            for v in args.variants:
+                if v not in rep:
+                    continue
+                r = rep[v]
+                label = v + (" (reads success)" if r["leaks"] else "")
+                print(f"| {label} | {_cell(r)} | {r['pooled_r']:.2f} | {r.get('partial_r_given_length', float('nan')):.2f} |")
+                out.setdefault(key, {})[v] = {k: r[k] for k in ("within_group_auroc", "within_group_auroc_ci95",
+                                                                "top1_lift", "top1_lift_ci95", "pooled_r",
+                                                                "carries_signal", "leaks")}
+            best = doc["best"].get(temp, {})
+            print(f"\nbest non-leaking: confidence {best.get('best_confidence')}, similarity "
+                  f"{best.get('best_similarity')}\n")
+    if args.out_json:
+        with open(args.out_json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
