@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     print("within-group AUROC [95% CI] / top-1 lift in points [95% CI]; **go**: AUROC >= 0.65 and lift >= +10\n")
     for name, doc in docs.items():
         for temp, rep in doc["results"].items():
-            key = f"{name} (T = {temp})" if doc["kind"] == "discrete" else f"{name} (noise {temp})"
+            key = f"{name} (T = {temp})" if doc["kind"] == "discrete" else f"{name} (flow)"
             any_rep = next(iter(rep.values()))
             print(f"### {key}: {doc['policy']}, {doc['suite']}, {doc['states']} states, {any_rep['rollouts']} "
                   f"rollouts in {any_rep['groups']} groups ({any_rep['mixed_groups']} with both outcomes), "

@@ -8,6 +8,7 @@ errors (a typo must not silently fall back to a default).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 
 import yaml
@@ -294,6 +295,8 @@ def _int(name, value, lo=None, hi=None):
 
 def _float(name, value, lo=None, hi=None, open_lo=False):
     _check_type(name, value, (int, float), "a number")
+    if not math.isfinite(value):  # nan passes every comparison below, inf every lower bound
+        raise ConfigError(f"{name} must be a finite number, got {value!r}")
     bad = (lo is not None and (value <= lo if open_lo else value < lo)) or (hi is not None and value > hi)
     if bad:
         sym = ">" if open_lo else ">="
@@ -413,6 +416,18 @@ def validate(cfg: Config) -> Config:
     _choice("ttrl.horizon", t.horizon, HORIZONS)
     _choice("ttrl.confidence_temperature", t.confidence_temperature, CONFIDENCE_TEMPERATURES)
     _bool("ttrl.record_rollouts", t.record_rollouts)
+    if p.kind == "flow" and t.confidence_temperature != "sampling":
+        raise ConfigError("ttrl.confidence_temperature applies to discrete policies (the flow policy samples with "
+                          f"policy.noise_level); with policy.kind: flow leave it 'sampling', got {t.confidence_temperature!r}")
+    if p.kind == "discrete" and p.flow_confidence != "sde":
+        raise ConfigError(f"policy.flow_confidence applies to flow policies; with policy.kind: discrete leave it "
+                          f"'sde', got {p.flow_confidence!r}")
+    if r.space == "ee" and r.normalization == "fixed":
+        raise ConfigError("reward.space: ee needs reward.normalization: per_task (the fixed bounds [-1, 1] are the "
+                          "actions'; the end-effector path is in metres)")
+    if r.mode == "env_success" and t.horizon != "robot_stop":
+        raise ConfigError(f"ttrl.horizon has no effect under reward.mode: env_success (the oracle cuts every rollout "
+                          f"at its first success); leave it 'robot_stop', got {t.horizon!r}")
     n = t.groups * t.group_size
     if n % t.minibatches:
         raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")
@@ -431,6 +446,8 @@ def validate(cfg: Config) -> Config:
 def describe() -> str:
     """Every field with its default, for ``--help``."""
     from t2vla_jax.grpo import LOSS_AGGS
+    from t2vla_jax.policies.flow import FLOW_CONFIDENCES
+    from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
 
     lines = []
 
@@ -447,7 +464,8 @@ def describe() -> str:
         "stage": STAGES, "policy.kind": POLICY_KINDS, "policy.size": POLICY_SIZES,
         "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES, "ttrl.loss_agg": LOSS_AGGS,
         "env.states": STATE_SETS, "ttrl.token_mask": TOKEN_MASKS,
-        "ttrl.confidence_temperature": CONFIDENCE_TEMPERATURES,
+        "ttrl.confidence_temperature": CONFIDENCE_TEMPERATURES, "ttrl.horizon": HORIZONS,
+        "reward.space": tuple(SIMILARITY_SPACES), "policy.flow_confidence": FLOW_CONFIDENCES,
     }
     lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))
     lines.append("reward.mode, reward.fusion, reward.similarity, env.suite: see README (validated on load)")

@@ -150,11 +150,14 @@ def report(cols: dict, n_boot: int = 1000, seed: int = 0) -> dict:
     from t2vla_jax import signal_stats
 
     ok = cols["valid"].astype(bool)
-    success, group, task, length = cols["success"][ok], cols["group"][ok], cols["task"][ok], cols["length"][ok]
+    success, group, task = cols["success"][ok], cols["group"][ok], cols["task"][ok]
     out = {}
     for name, score in cols.items():
         if "/" not in name or name.startswith("length/"):
             continue
+        # the partial r is taken given the variant's own effective length (the trainer's for the rest)
+        rule = name.rsplit("/", 1)[-1]
+        length = cols.get(f"length/{rule}", cols["length"])[ok]
         out[name] = signal_stats.signal_report(score[ok], success, group, length=length, task=task,
                                                n_boot=n_boot, seed=seed)
         out[name]["leaks"] = any(name.endswith("/" + h) for h in LEAKING)
@@ -195,8 +198,10 @@ def figure(results: dict, path: str, title: str) -> None:
 
 
 def best_variant(rep: dict, prefix: str) -> str | None:
-    """The non-leaking variant of ``prefix`` with the highest within-group AUROC (ties: larger lift)."""
-    cands = [k for k in rep if k.startswith(prefix) and not rep[k]["leaks"] and np.isfinite(rep[k]["within_group_auroc"])]
+    """The non-leaking variant of ``prefix`` with the highest within-group AUROC (ties: larger lift); the
+    ``*/trainer`` columns repeat the config's own variant and are not candidates."""
+    cands = [k for k in rep if k.startswith(prefix) and not k.endswith("/trainer") and not rep[k]["leaks"]
+             and np.isfinite(rep[k]["within_group_auroc"])]
     return max(cands, key=lambda k: (rep[k]["within_group_auroc"], rep[k]["top1_lift"]), default=None)
 
 
@@ -221,6 +226,7 @@ def _load_params(cfg, args, env, policy):
 def main(argv=None) -> int:
     from t2vla_jax.config import ConfigError, load_config
     from t2vla_jax.policies import make_policy
+    from t2vla_jax.reward import CONTROL_MODES, SELF_REWARD_MODES
     from t2vla_jax.train import _compilation_cache, _env, resolve_decode, resolve_execute
 
     p = argparse.ArgumentParser(prog="python -m t2vla_jax.diagnose", description=__doc__,
@@ -243,6 +249,11 @@ def main(argv=None) -> int:
         temps = [float(x) for x in args.temperatures.split(",")] if args.temperatures else [cfg.ttrl.temperature]
         if any(x <= 0 for x in temps):
             raise ConfigError(f"--temperatures must all be > 0, got {temps}")
+        if cfg.reward.mode in CONTROL_MODES or cfg.ttrl.horizon == "first_success":
+            raise ConfigError("diagnose measures the self-reward: reward.mode must be one of "
+                              f"{list(SELF_REWARD_MODES)} (got {cfg.reward.mode!r}) and ttrl.horizon not "
+                              f"first_success (got {cfg.ttrl.horizon!r}); the first-success horizon is scored "
+                              "as a variant anyway")
         if cfg.policy.kind == "flow" and len(temps) > 1:
             raise ConfigError("--temperatures: flow policies sample with policy.noise_level; give one value")
     except (ConfigError, ValueError) as e:

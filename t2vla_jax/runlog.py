@@ -106,6 +106,8 @@ def read_rollouts(run_dir: str, as_frame: bool = False):
         pad = width - p["chunk_logp"].shape[1]
         p["chunk_logp"] = np.pad(p["chunk_logp"], ((0, 0), (0, pad)), constant_values=np.nan)
     cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    # ``group`` numbers the groups of one epoch; ``group_uid`` tells every (epoch, group) apart
+    cols["group_uid"] = cols["epoch"].astype(np.int64) * (int(cols["group"].max()) + 1) + cols["group"]
     if not as_frame:
         return cols
     import pandas as pd

@@ -9,7 +9,7 @@ task difficulty nor the initial state can explain them:
 
   within-group AUROC   P(score of a success > score of a failure of the same group), ties 1/2, pooled over
                        every (success, failure) pair of every group with both outcomes;
-  top-1 lift           success of the group's highest-scoring rollout minus the group's mean success,
+  top-1 lift           success of the group's highest-scoring rollout (tied maxima: their mean) minus the group's mean success,
                        averaged over groups (what electing that rollout as the expert gains over a random one).
 
 Both come with percentile-bootstrap intervals over groups. Pooled Pearson r, r over score deciles and the
@@ -53,10 +53,11 @@ def within_group_auroc(score, success, group) -> float:
 
 
 def top1_lift_parts(score, success, group):
-    """Per group: success of its highest-scoring rollout (first on ties) minus its mean success."""
+    """Per group: success of its highest-scoring rollout minus its mean success; tied maxima count by their
+    mean success (an all-tied group, e.g. a zero advantage, lifts by 0)."""
     score, success = np.asarray(score, float), np.asarray(success, float)
     _, members = _groups(group)
-    return np.asarray([success[m][np.argmax(score[m])] - success[m].mean() for m in members], float)
+    return np.asarray([success[m][score[m] == score[m].max()].mean() - success[m].mean() for m in members], float)
 
 
 def top1_lift(score, success, group) -> float:

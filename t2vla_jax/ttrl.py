@@ -7,8 +7,9 @@
     -> clipped-surrogate updates (Eq. 14) with an entropy bonus, grad-norm clip, AdamW + schedule
     -> adaptive KL coefficient -> scalar metrics
 
-The env's success enters only (a) the ``env_success`` oracle's reward and horizon and (b) the monitoring
-metrics; the ``random`` control arm's reward is drawn independently of everything. ``success_transform`` (0 identity, 1 negation, 2 coin flips) exists so the no-leak test can
+The env's success enters only (a) the ``env_success`` oracle's reward and horizon, (b) the monitoring
+metrics and the per-rollout record's success columns, and (c) ``ttrl.horizon: first_success``, the
+paper-literal horizon kept to measure how much that setup leans on success (it leaks by design); the ``random`` control arm's reward is drawn independently of everything. ``success_transform`` (0 identity, 1 negation, 2 coin flips) exists so the no-leak test can
 corrupt it and check that nothing in a self-reward mode changes.
 """
 

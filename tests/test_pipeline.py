@@ -375,9 +375,13 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
     first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
     cfg, policy, params, stats = base
-    extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.confidence_temperature": "one"}
+    # T = 1.6 so that log-probs at T = 1 differ from the sampling ones; one idle chunk ends a robot-stops
+    # horizon, so that the fixed horizon differs from it
+    extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.temperature": 1.6, "ttrl.idle_chunks": 1}
     if kind == "flow":
         extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
+    else:
+        extra["ttrl.confidence_temperature"] = "one"
     cfg_v = load_config(None, tiny_overrides(**extra))
     pol = make_policy(cfg_v.policy)
     par = params if kind == "discrete" else pol.init(jax.random.PRNGKey(0), _obs_spec())
@@ -513,7 +517,7 @@ def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
     from t2vla_jax import diagnose
 
     cfg, policy, params, stats = base
-    cfg_d = load_config(None, tiny_overrides(**{"ttrl.group_size": 4, "ttrl.lr": 0}))
+    cfg_d = load_config(None, tiny_overrides(**{"ttrl.group_size": 4, "ttrl.lr": 0, "ttrl.temperature": 1.6}))
     trainer, probe, empty_pools = diagnose.build_probe(cfg_d, env, policy, stats)
     state = trainer.init_state(params, 0)
     _, pools, ref = probe(state, empty_pools())
@@ -525,6 +529,9 @@ def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
                 assert f"confidence/{tok}@{temp}/{hor}" in names
     assert {f"similarity/{v}" for v in diagnose.SIMILARITY_VARIANTS} <= names
     assert all(np.asarray(v).shape == (n,) for v in ref.values())
+    # the variants are live: log-probs at T = 1 are not the ones at T = 1.6, the fixed horizon is the whole run
+    assert not np.allclose(ref["confidence/acted_sign@T/fixed"], ref["confidence/acted_sign@T1/fixed"])
+    assert np.all(np.asarray(ref["length/fixed"]) == STEPS)
     reads_success = {"success", "length/first_success"} | {k for k in names if k.endswith("/first_success")}
     for corrupt in (1, 2):
         out = probe(state, empty_pools(), corrupt)[2]
