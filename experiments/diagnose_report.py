@@ -32,6 +32,8 @@ def _cell(r: dict) -> str:
     a, (alo, ahi) = r["within_group_auroc"], r["within_group_auroc_ci95"]
     lift, (llo, lhi) = 100 * r["top1_lift"], r["top1_lift_ci95"]
     mark = " **go**" if r["carries_signal"] and not r["leaks"] else ""
+    if mark and alo > 0.5 and llo > 0:
+        mark += " (both intervals clear chance)"
     return f"{a:.2f} [{alo:.2f}, {ahi:.2f}] / {lift:+.1f} [{100 * llo:+.1f}, {100 * lhi:+.1f}]{mark}"
 
 
@@ -47,7 +49,8 @@ def main(argv=None) -> int:
         return 2
     docs = {os.path.basename(os.path.dirname(f)): json.load(open(f)) for f in files}
     out = {}
-    print("within-group AUROC [95% CI] / top-1 lift in points [95% CI]; **go**: AUROC >= 0.65 and lift >= +10\n")
+    print("within-group AUROC [95% CI] / top-1 lift in points [95% CI]; **go**: AUROC >= 0.65 and lift >= +10 "
+          "(point estimates; 'both intervals clear chance': AUROC's above 0.5 and the lift's above 0)\n")
     for name, doc in docs.items():
         for temp, rep in doc["results"].items():
             key = f"{name} (T = {temp})" if doc["kind"] == "discrete" else f"{name} (flow)"

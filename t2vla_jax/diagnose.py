@@ -238,6 +238,8 @@ def main(argv=None) -> int:
                    help="comma-separated sampling temperatures (discrete; default: ttrl.temperature)")
     p.add_argument("--out", default=None, help="output folder (default: <run_dir>/diagnose)")
     p.add_argument("--boot", type=int, default=1000, help="bootstrap resamples for the CIs")
+    p.add_argument("--report-only", action="store_true",
+                   help="recompute diagnose.json and the figure from the rollouts_T*.npz already in --out")
     p.add_argument("overrides", nargs="*", help="key.sub=value config overrides")
     args = p.parse_args(argv)
     if args.batches < 1:
@@ -265,19 +267,29 @@ def main(argv=None) -> int:
     resolve_execute(cfg)
     out_dir = args.out or os.path.join(cfg.run_dir, "diagnose")
     os.makedirs(out_dir, exist_ok=True)
-    _compilation_cache()
-    env = _env(cfg)
-    policy = make_policy(cfg.policy)
-    try:
-        params, stats, what = _load_params(cfg, args, env, policy)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    if args.report_only:
+        what = cfg.base_dir if not args.run else args.run
+    else:
+        _compilation_cache()
+        env = _env(cfg)
+        policy = make_policy(cfg.policy)
+        try:
+            params, stats, what = _load_params(cfg, args, env, policy)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     results, meta = {}, {}
     for temp in temps:
         cfg.ttrl.temperature = temp
-        cols = collect(cfg, env, policy, stats, params, args.batches, cfg.seed)
-        np.savez_compressed(os.path.join(out_dir, f"rollouts_T{temp:g}.npz"), **cols)
+        npz = os.path.join(out_dir, f"rollouts_T{temp:g}.npz")
+        if args.report_only:
+            if not os.path.exists(npz):
+                print(f"error: --report-only: no {npz}", file=sys.stderr)
+                return 2
+            cols = dict(np.load(npz))
+        else:
+            cols = collect(cfg, env, policy, stats, params, args.batches, cfg.seed)
+            np.savez_compressed(npz, **cols)
         results[f"{temp:g}"] = report(cols, n_boot=args.boot, seed=cfg.seed)
         rep = results[f"{temp:g}"]
         meta[f"{temp:g}"] = {"best_confidence": best_variant(rep, "confidence/"),
