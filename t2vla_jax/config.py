@@ -235,7 +235,11 @@ def parse_override(item: str) -> dict:
     if "=" not in item:
         raise ConfigError(f"override {item!r} must look like key.sub=value")
     key, raw = item.split("=", 1)
-    value = yaml.safe_load(raw) if raw != "" else ""
+    try:
+        value = yaml.safe_load(raw) if raw != "" else ""
+    except yaml.YAMLError as e:
+        raise ConfigError(f"override {item!r}: the value {raw!r} is not valid YAML "
+                          f"({getattr(e, 'problem', None) or type(e).__name__}); quote it or close its brackets") from None
     out: dict = {}
     node = out
     parts = key.strip().split(".")
@@ -264,7 +268,13 @@ def _file_chain(path: str, depth: int = 0) -> list[dict]:
     if depth > 8:
         raise ConfigError(f"config {path!r}: 'inherit' chain is too deep (a cycle?)")
     with open(path) as f:
-        data = yaml.safe_load(f) or {}
+        try:
+            data = yaml.safe_load(f) or {}
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            raise ConfigError(f"config file {path!r} is not valid YAML{where}: "
+                              f"{getattr(e, 'problem', None) or type(e).__name__}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path!r} must hold a mapping")
     parent = data.pop("inherit", None)

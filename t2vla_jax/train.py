@@ -148,6 +148,9 @@ def check_base_matches(cfg, meta: dict):
     if diff:
         raise ValueError(f"the base policy at {cfg.base_dir!r} was trained with different policy settings "
                          f"(field: (base, config)): {diff}")
+    if meta.get("suite") not in (None, cfg.env.suite):
+        raise ValueError(f"the base policy at {cfg.base_dir!r} was trained on the {meta['suite']!r} suite; set "
+                         f"env.suite: {meta['suite']} (the config has {cfg.env.suite!r})")
     if "image_size" in meta and meta["image_size"] != cfg.env.image_size:
         raise ValueError(f"the base policy at {cfg.base_dir!r} sees {meta['image_size']}-pixel images; set "
                          f"env.image_size: {meta['image_size']} (the config has {cfg.env.image_size})")
@@ -367,8 +370,9 @@ def run_ttrl(cfg):
                                      os.path.join(plot_dir, "confidence_vs_success.png"), "early rollouts:")
     result = {"before": host["evals"][0] if host["evals"] else None, "after": host["evals"][-1] if host["evals"] else None,
               "confidence_success_r": r, "first_epoch_s": t_compile, "epochs": epochs, "mode": cfg.reward.mode}
-    with open(os.path.join(cfg.run_dir, "result.json"), "w") as f:
-        json.dump(result, f, indent=1)
+    with open(os.path.join(cfg.run_dir, "result.json"), "w") as f:  # an undefined r is null, not a bare NaN
+        json.dump({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in result.items()},
+                  f, indent=1)
     _say(_before_after(cfg, host["evals"], r))
     return state, result
 

@@ -49,6 +49,34 @@ def test_base_check_names_the_mismatch_and_fills_unrecorded_fields():
         check_base_matches(cfg, {**old, "policy": {**old["policy"], "object_aux": 1.0}})
     # the object target's frame is SFT-only: a config may name another one than its base
     check_base_matches(cfg, {**old, "policy": {**old["policy"], "object_frame": "gripper"}})
+    with pytest.raises(ValueError, match="trained on the 'spatial' suite; set env.suite: spatial"):
+        check_base_matches(cfg, {**old, "suite": "spatial"})  # the default config's suite is goal
+
+
+def test_yaml_syntax_errors_name_the_file_or_the_override(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("env:\n  suite: [spatial\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml' is not valid YAML at line \d+"):
+        load_config(str(bad))
+    with pytest.raises(ConfigError, match=r"override 'env.tasks=\[press_button'.*not valid YAML"):
+        load_config(None, ["env.tasks=[press_button"])
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (["ttrl.lr=.nan"], "ttrl.lr must be a finite number"),
+    (["ttrl.temperature=.inf"], "ttrl.temperature must be a finite number"),
+    (["policy.flow_confidence_bandwidth=.inf"], "policy.flow_confidence_bandwidth must be a finite"),
+    (["policy.kind=flow", "ttrl.confidence_temperature=one"], "ttrl.confidence_temperature applies to discrete"),
+    (["policy.flow_confidence=draws"], "policy.flow_confidence applies to flow"),
+    (["reward.space=ee", "reward.normalization=fixed"], "reward.space: ee needs reward.normalization: per_task"),
+    (["reward.mode=env_success", "ttrl.horizon=fixed"], "ttrl.horizon has no effect under reward.mode: env_success"),
+    (["ttrl.horizon=first"], r"ttrl.horizon must be one of \['robot_stop', 'fixed', 'first_success'\]"),
+    (["reward.space=xyz"], r"reward.space must be one of \['actions', 'ee'\]"),
+    (["policy.kind=flow", "policy.flow_confidence=kde"], r"policy.flow_confidence must be one of"),
+])
+def test_self_reward_switches_refuse_bad_values_and_combinations(overrides, field):
+    with pytest.raises(ConfigError, match=field):
+        load_config(None, overrides)
 
 
 @pytest.mark.parametrize("override, field, allowed", [
