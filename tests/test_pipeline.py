@@ -368,6 +368,33 @@ def _assert_record_blind_to_success(tr, state, ref):
                 np.testing.assert_array_equal(np.asarray(rec[k]), np.asarray(v), err_msg=k)
 
 
+def test_no_reward_leak_upstream_of_the_record(self_trainer, env):
+    """Success negated inside the environment itself, at reset and at every step (a Brax ``Wrapper``), so a
+    leak through the env state, the observations or the rollout scan would show: a self-reward epoch
+    computes the same parameters, pool, rewards and advantages; only the monitoring success flips."""
+    from brax.envs.base import Wrapper
+
+    class NegatedSuccess(Wrapper):
+        def _negate(self, state):
+            info = {**state.info, "success": ~state.info["success"]}
+            return state.replace(info=info, metrics={**state.metrics, "success": info["success"].astype(jnp.float32)})
+
+        def reset_to(self, rng, task_id, init_index):
+            return self._negate(self.env.reset_to(rng, task_id, init_index))
+
+        def step(self, state, action, observe=True):
+            return self._negate(self.env.step(state, action, observe=observe))
+
+    tr, state = self_trainer
+    ref = tr.epoch(state, 0)
+    other = ttrl.Trainer(tr.cfg, NegatedSuccess(env), tr.policy, tr.stats)
+    out = other.epoch(state, 0)
+    assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
+    for k in ("reward", "advantage", "confidence", "length"):
+        np.testing.assert_array_equal(np.asarray(out[2][k]), np.asarray(ref[2][k]), err_msg=k)
+    assert not np.array_equal(np.asarray(out[2]["rollouts"]["success"]), np.asarray(ref[2]["rollouts"]["success"]))
+
+
 @pytest.mark.parametrize("kind", ["discrete", "flow"])
 def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
