@@ -57,9 +57,7 @@ def build_probe(cfg, env, raw_policy, stats):
     import jax.numpy as jnp
 
     from t2vla_jax import ttrl
-    from t2vla_jax.confidence import discrete_confidence, flow_confidence
     from t2vla_jax.experts import ExpertPool
-    from t2vla_jax.rollout import first_success_chunks, robot_stop_chunks
     from t2vla_jax.scoring import score_rollouts
 
     trainer = ttrl.Trainer(cfg, env, raw_policy, stats)
@@ -79,32 +77,27 @@ def build_probe(cfg, env, raw_policy, stats):
         rec = trainer.rollout_phase(state, success_transform)
         pool, s, aux = trainer.scoring_phase(state, rec)
         limit, valid = rec["limit"], rec["valid"]
-        horizons = {"robot_stop": robot_stop_chunks(rec["motion"], t.idle_chunks, t.idle_threshold, limit),
-                    "fixed": limit, "first_success": first_success_chunks(rec["success"], chunk, limit)}
+        horizons = {h: ttrl.effective_chunks(h, rec, chunk, limit, t.idle_chunks, t.idle_threshold)
+                    for h in ttrl.HORIZONS}
         n, c = rec["log_prob"].shape[:2]
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        obs = jax.tree_util.tree_map(flat, rec["obs"])
         terms = {}
         if discrete:
-            sample_aux = jax.tree_util.tree_map(flat, rec["aux"])
-            one = sample_aux.replace(temperature=jnp.ones_like(sample_aux.temperature))
+            obs, sample_aux = ttrl.flatten_chunks(rec["obs"]), ttrl.flatten_chunks(rec["aux"])
             for name, pol in scorers.items():
                 terms[f"{name}@T"] = pol.log_prob(state.params, obs, sample_aux).reshape(n, c, -1)
-                terms[f"{name}@T1"] = pol.log_prob(state.params, obs, one).reshape(n, c, -1)
+                terms[f"{name}@T1"] = ttrl.log_prob_at_one(pol, state.params, rec)
         else:
-            executed = rec["action"].reshape(n * c, chunk, -1)
             key = jax.random.fold_in(state.rng, 7)
             terms["sde"] = rec["log_prob"]
             for name in ("mode", "draws"):
-                terms[name] = scorers[name].chunk_confidence(state.params, obs, executed, key).reshape(n, c, 1)
+                terms[name] = ttrl.flow_chunk_confidence(scorers[name], state.params, rec, chunk, key)
         cols = {"task": rec["task_ids"], "init": rec["init_ids"], "group": rec["group_ids"],
                 "valid": valid, "success": aux["outcome"], "length": aux["lengths"]}
         for hname, n_valid in horizons.items():
             mask = (jnp.arange(c)[None] < n_valid[:, None]) & valid[:, None]
             cols[f"length/{hname}"] = n_valid * chunk
             for tname, x in terms.items():
-                conf = jax.vmap(discrete_confidence)(x, mask) if discrete else jax.vmap(flow_confidence)(x[..., 0], mask)
-                cols[f"confidence/{tname}/{hname}"] = conf
+                cols[f"confidence/{tname}/{hname}"] = trainer.confidence(x, mask)
         # the similarity variants, each with its own pool; experts elected by the trainer's confidence
         new_pools = {}
         for name, (space, sim, norm) in SIMILARITY_VARIANTS.items():

@@ -183,11 +183,31 @@ def within_group(x, group_ids, mask, n_groups):
     return x - mean[group_ids]
 
 
-def rollout_columns(rec, s, aux, chunk_terms):
+def flatten_chunks(tree):
+    """(N, C, ...) per-chunk records -> (N * C, ...), the batch a policy call scores."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
+
+
+def log_prob_at_one(policy, params, rec):
+    """(N, C, L) the recorded chunks' log-probs re-scored at temperature 1 (``confidence_temperature: one``)."""
+    n, c = rec["log_prob"].shape[:2]
+    aux = flatten_chunks(rec["aux"])
+    aux = aux.replace(temperature=jnp.ones_like(aux.temperature))
+    return policy.log_prob(params, flatten_chunks(rec["obs"]), aux).reshape(n, c, -1)
+
+
+def flow_chunk_confidence(policy, params, rec, chunk, key):
+    """(N, C, 1) the flow policy's policy-dependent density of each executed chunk (``policy.confidence``)."""
+    n, c = rec["log_prob"].shape[:2]
+    executed = rec["action"].reshape(n * c, chunk, -1)
+    return policy.chunk_confidence(params, flatten_chunks(rec["obs"]), executed, key).reshape(n, c, 1)
+
+
+def rollout_columns(rec, s, aux):
     """The per-rollout record of one epoch (``ttrl.record_rollouts``): one value (or one row per chunk) per
     rollout. ``success`` is the monitoring copy; nothing here feeds back into the reward."""
     chunk_mask = aux["chunk_mask"]
-    per_chunk = jnp.mean(chunk_terms, axis=-1)
+    per_chunk = jnp.mean(aux["terms"], axis=-1)
     return {
         "task": rec["task_ids"], "init": rec["init_ids"], "group": rec["group_ids"],
         "length": aux["lengths"], "valid": rec["valid"], "success": aux["outcome"],
@@ -264,21 +284,13 @@ class Trainer:
         if self.cfg.policy.kind != "discrete":
             if self.policy.confidence == "sde":
                 return rec["log_prob"]
-            n, c = rec["log_prob"].shape[:2]
-            flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-            obs = jax.tree_util.tree_map(flat, rec["obs"])
-            executed = rec["action"].reshape(n * c, self.chunk, -1)
-            return self.policy.chunk_confidence(params, obs, executed, key).reshape(n, c, 1)
+            return flow_chunk_confidence(self.policy, params, rec, self.chunk, key)
         if self.t.confidence_temperature == "sampling":
             return rec["log_prob"]
-        n, c = rec["log_prob"].shape[:2]
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        obs = jax.tree_util.tree_map(flat, rec["obs"])
-        aux = jax.tree_util.tree_map(flat, rec["aux"])
-        aux = aux.replace(temperature=jnp.ones_like(aux.temperature))
-        return self.policy.log_prob(params, obs, aux).reshape(n, c, -1)
+        return log_prob_at_one(self.policy, params, rec)
 
-    def _confidence(self, terms, chunk_mask):
+    def confidence(self, terms, chunk_mask):
+        """(N,) Eq. 3 (discrete) or Eq. 5 (flow) over the chunks in ``chunk_mask``."""
         if self.cfg.policy.kind == "discrete":
             return jax.vmap(discrete_confidence)(terms, chunk_mask)
         return jax.vmap(flow_confidence)(terms[..., 0], chunk_mask)
@@ -339,7 +351,7 @@ class Trainer:
         env_success = success_within(rec["success"], lengths) & rec["valid"]
         outcome = success_within(rec["success"], rec["limit"] * chunk) & rec["valid"]  # over the task's horizon
         terms = self.confidence_terms(state.params, rec, jax.random.fold_in(epoch_keys(state.rng)[4], 2))
-        conf = self._confidence(terms, chunk_mask)
+        conf = self.confidence(terms, chunk_mask)
         kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
         random_reward = None
         if self.random_reward:  # the control arm: independent of the rollouts and of everything the env says
@@ -399,5 +411,5 @@ class Trainer:
         extras = {"confidence": conf, "success": env_success, "task_id": task_ids, "length": lengths,
                   "expert_index": s.expert_index, "expert_present": present, "actions": rec["action"],
                   "reward": s.reward, "advantage": s.advantage,
-                  "rollouts": rollout_columns(rec, s, aux, aux["terms"])}
+                  "rollouts": rollout_columns(rec, s, aux)}
         return new, metrics, extras
