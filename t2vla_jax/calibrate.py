@@ -243,14 +243,23 @@ def write_index(out: str) -> dict:
     return index
 
 
+class _Parser(argparse.ArgumentParser):
+    """A bad argument is one short line (the usage of this many options fills a screen)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def main(argv=None):
+    from envs.tasks import SUITES, load_suite
     from t2vla_jax.config import POLICY_SIZES, PolicyConfig
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.policies.flow import FLOW_EXPERTS
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--suites", nargs="+", default=["spatial", "object", "goal", "long"])
+    p = _Parser(prog="python -m t2vla_jax.calibrate", description=__doc__,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suites", nargs="+", default=list(SUITES), choices=list(SUITES))
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
     p.add_argument("--out", default="bases")
     p.add_argument("--seed", type=int, default=0)
@@ -306,6 +315,12 @@ def main(argv=None):
         p.error(f"--object-aux must be >= 0 (0: off), got {args.object_aux}")
     if not 0 <= args.keypoints <= MAX_KEYPOINTS:
         p.error(f"--keypoints must be in 0..{MAX_KEYPOINTS}, got {args.keypoints}")
+    for suite in args.suites if args.tasks else ():
+        names = list(load_suite(suite).task_names)
+        bad = [t for t in args.tasks if t not in names]
+        if bad:
+            p.error(f"--tasks: {', '.join(bad)} not in the {suite!r} suite, whose tasks are {', '.join(names)}")
+    # the log goes into --out: it is opened only once every argument has passed
     os.makedirs(args.out, exist_ok=True)
     deadline = time.time() + args.budget_s
     log_path = os.path.join(args.out, "calibration.log")
