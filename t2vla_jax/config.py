@@ -24,6 +24,7 @@ SCHEDULES = ("cosine", "constant")
 STATE_SETS = ("evaluation", "selection")  # envs.tasks.STATE_SET_OFFSETS
 TOKEN_MASKS = ("all", "acted")
 CONFIDENCE_TEMPERATURES = ("sampling", "one")
+CONFIDENCE_POLICIES = ("current", "reference")
 
 
 @dataclasses.dataclass
@@ -156,6 +157,9 @@ class TTRLConfig:
     horizon: str = "robot_stop"
     # the log-probs the discrete confidence averages: at the sampling temperature ("sampling") or at T = 1
     confidence_temperature: str = "sampling"
+    # the parameters that score confidence: the policy being trained (the paper's) or the frozen SFT policy
+    # (its ranking does not drift toward whatever the run has imitated; pool entries stay comparable)
+    confidence_policy: str = "current"
     record_rollouts: bool = False  # write <run_dir>/rollouts/epoch_NNNN.npz, one row per rollout
     idle_chunks: int = 2  # robot-stops rule: this many consecutive chunks of little motion end a rollout
     idle_threshold: float = 0.004  # metres of end-effector motion per chunk counted as "stopped"
@@ -169,7 +173,12 @@ class Config:
     stage: str = "pipeline"
     seed: int = 0
     run_dir: str = "runs/default"
+    # ttrl/pipeline: continue the run in run_dir from its last checkpoint (refused if the config differs in
+    # a field that changes the computation, see rundir.fingerprint; ttrl.epochs may grow)
     resume: bool = False
+    # ttrl/pipeline: remove the run already in run_dir (checkpoints, metrics, evaluations, configs) first;
+    # without it (or resume) a run_dir holding checkpoints is refused
+    overwrite: bool = False
     progress: bool = True
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
@@ -335,6 +344,9 @@ def validate(cfg: Config) -> Config:
     _int("seed", cfg.seed, 0)
     _check_type("run_dir", cfg.run_dir, (str,), "a path")
     _bool("resume", cfg.resume)
+    _bool("overwrite", cfg.overwrite)
+    if cfg.resume and cfg.overwrite:
+        raise ConfigError("resume=true continues the run in run_dir and overwrite=true replaces it; pass one of them")
     _bool("progress", cfg.progress)
 
     e = cfg.env
@@ -425,6 +437,11 @@ def validate(cfg: Config) -> Config:
     _bool("ttrl.gripper_sign", t.gripper_sign)
     _choice("ttrl.horizon", t.horizon, HORIZONS)
     _choice("ttrl.confidence_temperature", t.confidence_temperature, CONFIDENCE_TEMPERATURES)
+    _choice("ttrl.confidence_policy", t.confidence_policy, CONFIDENCE_POLICIES)
+    if p.kind == "flow" and p.flow_confidence == "sde" and t.confidence_policy != "current":
+        raise ConfigError("ttrl.confidence_policy: reference needs a flow confidence that re-scores the chunk "
+                          "(policy.flow_confidence: mode or draws); Eq. 4 ('sde') is the sampling chain's own "
+                          f"likelihood, got {t.confidence_policy!r}")
     _bool("ttrl.record_rollouts", t.record_rollouts)
     if p.kind == "flow" and t.confidence_temperature != "sampling":
         raise ConfigError("ttrl.confidence_temperature applies to discrete policies (the flow policy samples with "
@@ -475,6 +492,7 @@ def describe() -> str:
         "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES, "ttrl.loss_agg": LOSS_AGGS,
         "env.states": STATE_SETS, "ttrl.token_mask": TOKEN_MASKS,
         "ttrl.confidence_temperature": CONFIDENCE_TEMPERATURES, "ttrl.horizon": HORIZONS,
+        "ttrl.confidence_policy": CONFIDENCE_POLICIES,
         "reward.space": tuple(SIMILARITY_SPACES), "policy.flow_confidence": FLOW_CONFIDENCES,
     }
     lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))

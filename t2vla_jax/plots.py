@@ -44,12 +44,13 @@ def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
         ax.plot(ep, [r["kl_coef"] for r in rows])
     ax.set_title("KL coefficient beta")
     ax = axes[len(panels) + 2]
-    for key, label in (("conf_success_r", "pooled"), ("conf_success_r_within", "within group")):
+    for key, label in (("conf_success_r", "pooled"), ("conf_success_r_within", "within group"),
+                       ("advantage_success_r_within", "advantage, within group")):
         if rows and key in rows[0]:
             ax.plot(ep, [r[key] for r in rows], lw=1.2, label=label)
             ax.legend(fontsize=8)
     ax.axhline(0, color="gray", lw=0.6)
-    ax.set_title("r(confidence, success) (monitoring)")
+    ax.set_title("r(confidence or advantage, success) (monitoring)")
     for ax in axes[len(panels) + 3:]:
         ax.axis("off")
     fig.tight_layout()

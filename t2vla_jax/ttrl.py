@@ -188,12 +188,19 @@ def flatten_chunks(tree):
     return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
 
 
-def log_prob_at_one(policy, params, rec):
-    """(N, C, L) the recorded chunks' log-probs re-scored at temperature 1 (``confidence_temperature: one``)."""
+def rescored_log_prob(policy, params, rec, at_one: bool = False):
+    """(N, C, L) the recorded chunks' log-probs re-scored under ``params``, at the sampling temperature or
+    (``at_one``) at T = 1."""
     n, c = rec["log_prob"].shape[:2]
     aux = flatten_chunks(rec["aux"])
-    aux = aux.replace(temperature=jnp.ones_like(aux.temperature))
+    if at_one:
+        aux = aux.replace(temperature=jnp.ones_like(aux.temperature))
     return policy.log_prob(params, flatten_chunks(rec["obs"]), aux).reshape(n, c, -1)
+
+
+def log_prob_at_one(policy, params, rec):
+    """(N, C, L) the recorded chunks' log-probs re-scored at temperature 1 (``confidence_temperature: one``)."""
+    return rescored_log_prob(policy, params, rec, at_one=True)
 
 
 def flow_chunk_confidence(policy, params, rec, chunk, key):
@@ -276,18 +283,27 @@ class Trainer:
         state = jax.vmap(self.env.reset_to)(keys, task_ids, init_ids)
         return self._constrain(state), task_ids, group_ids, init_ids
 
-    def confidence_terms(self, params, rec, key):
+    def confidence_terms(self, params, rec, key, reference: bool = False):
         """(N, C, L) the per-token (discrete) or per-chunk (flow, L = 1) log-likelihoods confidence averages:
         the recorded ones (at the sampling temperature; Eq. 4 for the flow), re-scored at T = 1
         (``ttrl.confidence_temperature: one``), or the flow's policy-dependent chunk density
-        (``policy.flow_confidence``: mode / draws)."""
+        (``policy.flow_confidence``: mode / draws). ``reference``: ``params`` are not the ones that sampled
+        (``ttrl.confidence_policy: reference``), so the recorded log-probs are re-scored under them."""
         if self.cfg.policy.kind != "discrete":
             if self.policy.confidence == "sde":
                 return rec["log_prob"]
             return flow_chunk_confidence(self.policy, params, rec, self.chunk, key)
-        if self.t.confidence_temperature == "sampling":
+        at_one = self.t.confidence_temperature == "one"
+        if not (at_one or reference):
             return rec["log_prob"]
-        return log_prob_at_one(self.policy, params, rec)
+        return rescored_log_prob(self.policy, params, rec, at_one=at_one)
+
+    def confidence_params(self, state: TrainState):
+        """The parameters that score confidence (``ttrl.confidence_policy``) and whether they are the frozen
+        reference."""
+        if self.t.confidence_policy == "reference":
+            return state.ref_params, True
+        return state.params, False
 
     def confidence(self, terms, chunk_mask):
         """(N,) Eq. 3 (discrete) or Eq. 5 (flow) over the chunks in ``chunk_mask``."""
@@ -350,7 +366,8 @@ class Trainer:
         chunk_mask = (jnp.arange(self.n_chunks)[None] < rec["n_valid"][:, None]) & rec["valid"][:, None]
         env_success = success_within(rec["success"], lengths) & rec["valid"]
         outcome = success_within(rec["success"], rec["limit"] * chunk) & rec["valid"]  # over the task's horizon
-        terms = self.confidence_terms(state.params, rec, jax.random.fold_in(epoch_keys(state.rng)[4], 2))
+        scorer, reference = self.confidence_params(state)
+        terms = self.confidence_terms(scorer, rec, jax.random.fold_in(epoch_keys(state.rng)[4], 2), reference)
         conf = self.confidence(terms, chunk_mask)
         kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
         random_reward = None
@@ -401,6 +418,10 @@ class Trainer:
             "conf_success_r": masked_pearson(conf, aux["outcome"], rec["valid"]),
             "conf_success_r_within": masked_pearson(*(within_group(x, rec["group_ids"], rec["valid"], t.groups)
                                                       for x in (conf, aux["outcome"])), rec["valid"]),
+            # how much of the update points where the oracle's would: 1 under the oracle, 0 for the random
+            # control (GRPO's advantage is already centred within its group)
+            "advantage_success_r_within": masked_pearson(
+                s.advantage, within_group(aux["outcome"], rec["group_ids"], rec["valid"], t.groups), rec["valid"]),
         }
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in
                                     (s.reward, s.advantage, diag["loss"], diag["grad_norm"])]))

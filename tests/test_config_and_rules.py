@@ -68,6 +68,8 @@ def test_yaml_syntax_errors_name_the_file_or_the_override(tmp_path):
     (["policy.flow_confidence_bandwidth=.inf"], "policy.flow_confidence_bandwidth must be a finite"),
     (["policy.kind=flow", "ttrl.confidence_temperature=one"], "ttrl.confidence_temperature applies to discrete"),
     (["policy.flow_confidence=draws"], "policy.flow_confidence applies to flow"),
+    (["policy.kind=flow", "ttrl.confidence_policy=reference"], "ttrl.confidence_policy: reference needs"),
+    (["ttrl.confidence_policy=sft"], r"ttrl.confidence_policy must be one of"),
     (["reward.space=ee", "reward.normalization=fixed"], "reward.space: ee needs reward.normalization: per_task"),
     (["reward.mode=env_success", "ttrl.horizon=fixed"], "ttrl.horizon has no effect under reward.mode: env_success"),
     (["ttrl.horizon=first"], r"ttrl.horizon must be one of \['robot_stop', 'fixed', 'first_success'\]"),

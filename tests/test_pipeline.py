@@ -296,6 +296,7 @@ def test_epoch_runs_and_updates(self_trainer):
     tr, state = self_trainer
     new, m, ex = tr.epoch(state, 0)
     assert int(new.epoch) == 1 and bool(m["finite"])
+    assert -1.0 <= float(m["advantage_success_r_within"]) <= 1.0
     assert not _leaves_equal(new.params, state.params)  # the policy moved
     assert _leaves_equal(new.ref_params, state.ref_params)  # the reference did not
     assert int(jnp.sum(new.pool.valid)) == 2  # one local expert per task entered the pool
@@ -398,13 +399,14 @@ def test_no_reward_leak_upstream_of_the_record(self_trainer, env):
 @pytest.mark.parametrize("kind", ["discrete", "flow"])
 def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
-    over the end-effector path; for the flow policy the policy-dependent ``draws`` confidence): corrupting
+    over the end-effector path, confidence scored by the frozen SFT policy; for the flow policy the policy-dependent ``draws`` confidence): corrupting
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
     first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
     cfg, policy, params, stats = base
     # T = 1.6 so that log-probs at T = 1 differ from the sampling ones; one idle chunk ends a robot-stops
     # horizon, so that the fixed horizon differs from it
-    extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.temperature": 1.6, "ttrl.idle_chunks": 1}
+    extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.temperature": 1.6, "ttrl.idle_chunks": 1,
+             "ttrl.confidence_policy": "reference"}
     if kind == "flow":
         extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
     else:
@@ -422,6 +424,24 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
     # the fixed horizon counts every chunk; the end-effector pool stores 4 features a step
     assert np.all(np.asarray(ref[2]["rollouts"]["length"]) == STEPS) and ref[0].pool.actions.shape[-1] == 4
+
+
+def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env):
+    tr, state = self_trainer
+    new, _, _ = tr.epoch(state, 0)  # the policy has moved away from its reference
+    rec = jax.jit(tr.rollout_phase)(new)
+    key = jax.random.PRNGKey(0)
+    # re-scoring under the parameters that sampled reproduces the recorded log-probs ...
+    same = tr.confidence_terms(new.params, rec, key, reference=True)
+    assert same.shape == rec["log_prob"].shape
+    np.testing.assert_allclose(np.asarray(same), np.asarray(rec["log_prob"]), atol=1e-4)
+    # ... and under the frozen SFT policy it does not
+    frozen = tr.confidence_terms(new.ref_params, rec, key, reference=True)
+    assert not np.allclose(np.asarray(frozen), np.asarray(rec["log_prob"]), atol=1e-4)
+    assert tr.confidence_params(new)[1] is False
+    cfg_ref = load_config(None, tiny_overrides(**{"ttrl.confidence_policy": "reference"}))
+    scorer, is_ref = ttrl.Trainer(cfg_ref, env, tr.policy, tr.stats).confidence_params(new)
+    assert is_ref and _leaves_equal(scorer, new.ref_params)
 
 
 def test_oracle_mode_reads_success(env, base):

@@ -1,0 +1,133 @@
+"""How a T²VLA run's self-reward tracked success over training, from its per-rollout records
+(``ttrl.record_rollouts=true``): one row per epoch with the rollouts' success, the within-group AUROC of
+the confidence and of the advantage for success, the top-1 lift of the elected expert (the most confident
+rollout of its group), the within-group r of the advantage with success (1 under the oracle, 0 for the
+random control: the share of the update that points where the oracle's would), and the fusion weight w.
+
+    python -m experiments.records_report RUN_DIR [RUN_DIR ...] [--out-json FILE] [--figure FILE]
+
+Success is read here to *report* only; the records are written after the update.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from t2vla_jax import runlog, signal_stats
+
+
+def within_group_r(score, success, group) -> float:
+    """Pearson r of score and success after subtracting each group's means (groups without both
+    outcomes carry nothing and are left out)."""
+    xs, ys = [], []
+    for g in np.unique(group):
+        m = group == g
+        if success[m].min() == success[m].max():
+            continue
+        xs.append(score[m] - score[m].mean())
+        ys.append(success[m] - success[m].mean())
+    if not xs:
+        return float("nan")
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
+def epoch_rows(cols: dict) -> list[dict]:
+    rows = []
+    valid = cols["valid"].astype(bool)
+    for ep in np.unique(cols["epoch"]):
+        m = (cols["epoch"] == ep) & valid
+        s = cols["success"][m].astype(float)
+        g = cols["group_uid"][m]
+        conf, adv = cols["confidence"][m], cols["advantage"][m]
+        rows.append({
+            "epoch": int(ep), "rollouts": int(m.sum()), "success": float(s.mean()),
+            "mixed_groups": int(sum(s[g == u].min() != s[g == u].max() for u in np.unique(g))),
+            "groups": int(len(np.unique(g))),
+            "auroc_confidence": signal_stats.within_group_auroc(conf, s, g),
+            "auroc_advantage": signal_stats.within_group_auroc(adv, s, g),
+            "top1_lift_confidence": signal_stats.top1_lift(conf, s, g),
+            "r_within_confidence": within_group_r(conf, s, g),
+            "r_within_advantage": within_group_r(adv, s, g),
+            "w": float(np.mean(cols["w"][m])),
+        })
+    return rows
+
+
+def _fmt(x, pct=False):
+    if x is None or not np.isfinite(x):
+        return "-"
+    return f"{100 * x:+.1f}" if pct else f"{x:.2f}"
+
+
+def table(name: str, rows: list[dict]) -> str:
+    out = [f"### {name}", "",
+           "| epoch | success | groups with both outcomes | AUROC confidence | AUROC advantage | top-1 lift (points) "
+           "| r within, confidence | r within, advantage | w |",
+           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        out.append(f"| {r['epoch']} | {100 * r['success']:.1f}% | {r['mixed_groups']} / {r['groups']} "
+                   f"| {_fmt(r['auroc_confidence'])} | {_fmt(r['auroc_advantage'])} "
+                   f"| {_fmt(r['top1_lift_confidence'], pct=True)} | {_fmt(r['r_within_confidence'])} "
+                   f"| {_fmt(r['r_within_advantage'])} | {r['w']:.2f} |")
+    return "\n".join(out)
+
+
+def figure(runs: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = (("success", "rollout success"), ("auroc_confidence", "within-group AUROC, confidence"),
+            ("r_within_advantage", "within-group r, advantage vs success"), ("w", "fusion weight w"))
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
+    for name, rows in runs.items():
+        ep = [r["epoch"] for r in rows]
+        for ax, (k, _) in zip(axes, keys):
+            ax.plot(ep, [np.nan if r[k] is None else r[k] for r in rows], marker=".", lw=1.2, label=name)
+    for ax, (_, title) in zip(axes, keys):
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("epoch")
+    axes[2].axhline(0, color="gray", lw=0.6)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.records_report", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run folders with rollouts/epoch_*.npz")
+    p.add_argument("--out-json", default=None)
+    p.add_argument("--figure", default=None)
+    args = p.parse_args(argv)
+    runs = {}
+    for d in args.runs:
+        try:
+            runs[os.path.basename(os.path.normpath(d))] = epoch_rows(runlog.read_rollouts(d))
+        except FileNotFoundError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    for name, rows in runs.items():
+        print(table(name, rows) + "\n")
+    if args.out_json:
+        clean = {n: [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                     for r in rows] for n, rows in runs.items()}
+        with open(args.out_json, "w") as f:
+            json.dump(clean, f, indent=1)
+    if args.figure:
+        figure(runs, args.figure)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
