@@ -9,7 +9,17 @@ Stages (config field ``stage``):
 
 The default config runs the whole pipeline on two goal-suite tasks at CPU-sized shapes in a few minutes.
 Everything a run writes goes to ``run_dir``: config.yaml, *.jsonl, tb/, eval/, plots/, videos/,
-checkpoints/. ``resume=true`` continues a killed ttrl run from its last checkpoint.
+checkpoints/. One run_dir holds one run (t2vla_jax/rundir.py):
+  resume=true     continues a killed ttrl run from its last checkpoint that restores (a damaged newer one
+                  is moved to checkpoints/unrestorable/); refused if the config differs from the one in
+                  checkpoints/fingerprint.json in a field that changes the computation (ttrl.epochs may
+                  grow). With stage=pipeline it keeps the demos and the SFT policy already in sft/.
+  overwrite=true  removes the run already in run_dir (checkpoints, metrics, evaluations, configs) first.
+                  A ttrl or pipeline run with neither, into a run_dir holding checkpoints, is refused.
+  config.yaml     the first attempt's resolved config; every later attempt in the same run_dir (a resume,
+                  another stage) writes config.attempt2.yaml, config.attempt3.yaml, ... beside it.
+Exit codes: 0 done, 2 a refused config, run_dir or input (before any work where it can be checked), 3 a
+run stopped on a non-finite value.
 """
 
 from __future__ import annotations
@@ -265,7 +275,7 @@ def run_ttrl(cfg):
     import jax
     import numpy as np
 
-    from t2vla_jax import evaluate, plots, ttrl
+    from t2vla_jax import evaluate, plots, rundir, ttrl
     from t2vla_jax.checkpoint import TrainCheckpoints
     from t2vla_jax.policies import make_policy
     from t2vla_jax.runlog import MetricsLog, read_jsonl, write_rollouts
@@ -279,17 +289,20 @@ def run_ttrl(cfg):
     mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
     trainer = ttrl.Trainer(cfg, env, policy, stats, mesh=mesh)
     state = trainer.init_state(params, cfg.seed)
-    ckpts = TrainCheckpoints(os.path.join(cfg.run_dir, "checkpoints"), keep=cfg.ttrl.keep_checkpoints)
+    ckpts = TrainCheckpoints(rundir.checkpoints_dir(cfg), keep=cfg.ttrl.keep_checkpoints, warn=_say)
     host = {"evals": []}
     start = 0
     if cfg.resume and ckpts.latest() is not None:
-        state, host = ckpts.restore(state)
+        state, host = ckpts.restore(state)  # the latest that restores; damaged newer ones are set aside
         start = int(state.epoch)
         _say(f"[ttrl] resumed from epoch {start} ({ckpts.directory})")
     elif cfg.resume:
         _say("[ttrl] resume=true but no checkpoint yet: starting from the base policy")
+    if _main_process() and (start == 0 or rundir.read_fingerprint(cfg) is None):
+        rundir.write_fingerprint(cfg)  # what a later resume=true is checked against
+    # on resume the rows up to the checkpoint stay; from the base policy every row is recomputed
     log = MetricsLog(os.path.join(cfg.run_dir, "metrics.jsonl"), os.path.join(cfg.run_dir, "tb", "ttrl"),
-                     keep_until=start + 1 if cfg.resume else None)  # rows up to the checkpoint stay
+                     keep_until=(start + 1 if start else 0) if cfg.resume else None)
     plot_dir = os.path.join(cfg.run_dir, "plots")
     os.makedirs(plot_dir, exist_ok=True)
     evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
@@ -427,12 +440,19 @@ def resolve_execute(cfg) -> int:
 
 
 def run(cfg):
-    from t2vla_jax.config import dump
+    from t2vla_jax import rundir
 
-    os.makedirs(cfg.run_dir, exist_ok=True)
     resolve_decode(cfg)
     resolve_execute(cfg)
-    dump(cfg, os.path.join(cfg.run_dir, "config.yaml"))
+    rundir.check(cfg)  # refusals first (on the resolved rules): nothing in the folder changes before they pass
+    os.makedirs(cfg.run_dir, exist_ok=True)
+    if _main_process():
+        gone = rundir.clear(cfg)
+        if gone:
+            _say(f"[run] overwrite=true: removed the earlier run's {', '.join(gone)} from {cfg.run_dir}")
+        path = rundir.write_config(cfg)
+        if os.path.basename(path) != "config.yaml":
+            _say(f"[run] an earlier attempt's config.yaml is kept; this attempt's config is {path}")
     t0 = time.time()
     if cfg.stage == "demos":
         run_demos(cfg)
@@ -443,11 +463,24 @@ def run(cfg):
     elif cfg.stage == "ttrl":
         run_ttrl(cfg)
     else:
-        env = _env(cfg)
-        data = run_demos(cfg, env)
-        run_sft(cfg, data)
+        if cfg.resume and rundir.sft_exists(cfg):  # checked against the config by rundir.check
+            _say(f"[demos] resume=true: skipped, the SFT policy made from them is kept in {cfg.sft_dir}")
+            _say(f"[sft] resume=true: skipped, keeping the SFT policy in {cfg.sft_dir}")
+        else:
+            env = _env(cfg)
+            data = run_demos(cfg, env)
+            run_sft(cfg, data)
         run_ttrl(cfg)
     _say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
+
+
+def _main_process() -> bool:
+    """One process writes the run folder's own files (several hosts may share it)."""
+    if os.environ.get("T2VLA_DISTRIBUTED") != "1":
+        return True
+    import jax
+
+    return jax.process_index() == 0
 
 
 def _compilation_cache() -> None:

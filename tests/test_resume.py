@@ -80,9 +80,16 @@ def test_killed_run_resumes_to_the_same_result(setup):
     killed_at = _finished_checkpoints(cut / "checkpoints")
     assert killed_at and max(killed_at) < EPOCHS and not (cut / "result.json").exists()
 
+    first_config = (cut / "config.yaml").read_text()
+    assert (cut / "checkpoints" / "fingerprint.json").exists()  # what the resume is checked against
     r = subprocess.run(_cmd(overrides, cut, "resume=true"), env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert f"resumed from epoch {max(killed_at)}" in r.stdout
+    # the first attempt's config stays, the resumed one's is beside it
+    assert (cut / "config.yaml").read_text() == first_config and (cut / "config.attempt2.yaml").exists()
+    # and a fresh run into the finished folder is refused before it starts
+    r = subprocess.run(_cmd(overrides, full), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 2 and "overwrite=true" in r.stderr, r.stderr[-3000:]
 
     # the same metrics, line by line, and the same final TrainState (params, optimiser, pool, KL, RNG)
     assert _rows(cut) == _rows(full)
