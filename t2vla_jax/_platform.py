@@ -10,12 +10,16 @@ compilation still uses every core.
 Every entry point goes through this module because ``t2vla_jax/__init__.py`` and ``envs/__init__.py``
 import it first. It acts only where it is needed: on CPU, with an affected jaxlib (0.10.0 <= v < 0.11.1),
 and only if no backend has been initialised yet.
+
+``import_mjx`` imports ``mujoco.mjx`` without the two lines its Warp back end prints when the optional
+``warp`` package is absent (``envs/__init__.py`` calls it, so every start is quiet).
 """
 
 from __future__ import annotations
 
 import importlib.metadata
 import os
+import sys
 import warnings
 
 _AFFECTED = ((0, 10, 0), (0, 11, 1))  # [first affected, first fixed)
@@ -113,6 +117,35 @@ def _unpin_threads(cpus) -> None:
             os.sched_setaffinity(tid, cpus)
         except OSError:  # the thread ended meanwhile
             pass
+
+
+# What mujoco/mjx/warp/__init__.py prints (a bare print, no logger or flag to turn it off) when the
+# optional warp package is not installed; MJX then runs on JAX alone, as intended here.
+_WARP_ABSENT = ("Failed to import warp: No module named 'warp'",
+                "Failed to import mujoco_warp: No module named 'warp'")
+
+
+def drop_warp_absent(text: str) -> str:
+    """``text`` without the lines that only say the optional warp package is absent; every other line
+    (a warp that is installed but fails, anything else printed) is kept."""
+    return "".join(line for line in text.splitlines(keepends=True) if line.rstrip("\r\n") not in _WARP_ABSENT)
+
+
+def import_mjx():
+    """``mujoco.mjx``, imported with its standard output captured and passed on less the warp-absent lines.
+    An import error propagates as usual."""
+    if "mujoco.mjx" in sys.modules:
+        return sys.modules["mujoco.mjx"]
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            from mujoco import mjx
+    finally:
+        sys.stdout.write(drop_warp_absent(out.getvalue()))
+    return mjx
 
 
 apply_cpu_deadlock_workaround()

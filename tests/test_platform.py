@@ -49,3 +49,22 @@ def test_version_parsing():
     assert _platform._version_tuple("0.10.2") == (0, 10, 2)
     assert _platform._version_tuple("0.11.0rc1") == (0, 11, 0)
     assert _platform._version_tuple("0.11") == (0, 11)
+
+
+def test_starting_prints_no_warp_absent_lines():
+    """mujoco.mjx prints two lines on import when the optional warp package is absent; a start through
+    t2vla_jax and the env module prints neither (and the module still loads)."""
+    code = "import t2vla_jax.train; import envs.env; from envs.env import make_suite; print('loaded')"
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr
+    assert "loaded" in out.stdout
+    assert "Failed to import" not in out.stdout + out.stderr, out.stdout + out.stderr
+
+
+def test_only_the_warp_absent_lines_are_dropped():
+    text = ("Failed to import warp: No module named 'warp'\n"
+            "Failed to import mujoco_warp: No module named 'warp'\n"
+            "Failed to import warp: CUDA driver initialization failed\n"
+            "something else\n")
+    assert _platform.drop_warp_absent(text) == "Failed to import warp: CUDA driver initialization failed\nsomething else\n"
