@@ -129,3 +129,68 @@ def test_non_finite_stops_the_run_cleanly(setup):
     assert r.returncode == 3, r.stderr[-3000:]
     assert "non-finite" in r.stderr and "epoch 0" in r.stderr
     assert _finished_checkpoints(run_dir / "checkpoints") == []
+
+
+# A process that saves epochs 1 and 2 of a small state, then SIGKILLs itself inside the save of epoch 3:
+# "host" as the JSON item is written, once the state's first array files are on disk, "finalize" with
+# every file of epoch 3 written but not yet renamed into place.
+_KILLED_SAVE = r"""
+import asyncio, os, signal, sys
+import numpy as np
+import t2vla_jax
+from t2vla_jax.checkpoint import TrainCheckpoints
+import orbax.checkpoint as ocp
+from orbax.checkpoint._src.path import atomicity
+
+directory, where = sys.argv[1], sys.argv[2]
+state = lambda e: {"w": np.full((64, 64), float(e), np.float32), "epoch": np.array(e, np.int32)}
+ck = TrainCheckpoints(directory, keep=3)
+for e in (1, 2):
+    ck.save(e, state(e), {"evals": [{"epoch": e}]})
+
+def die(*a, **k):
+    os.kill(os.getpid(), signal.SIGKILL)
+
+async def host_once_arrays_are_on_disk(self, directory, *a, **k):
+    # the items are saved concurrently: wait until the state's array files appear, then die
+    step_dir = os.path.dirname(str(directory))
+    for _ in range(2000):
+        state_dirs = [os.path.join(step_dir, n) for n in os.listdir(step_dir) if n.startswith("state")]
+        if any(files for d in state_dirs for _, _, files in os.walk(d)):
+            break
+        await asyncio.sleep(0.005)
+    die()
+
+if where == "host":
+    ocp.JsonCheckpointHandler.async_save = host_once_arrays_are_on_disk
+else:
+    atomicity.AtomicRenameTemporaryPath.finalize = die
+print("saving 3", flush=True)
+ck.save(3, state(3), {"evals": [{"epoch": 3}]})
+print("epoch 3 saved", flush=True)
+"""
+
+
+@pytest.mark.parametrize("where", ["host", "finalize"])
+def test_kill_during_a_checkpoint_save_keeps_the_last_good_one(tmp_path, where):
+    directory = str(tmp_path / "checkpoints")
+    r = subprocess.run([sys.executable, "-c", _KILLED_SAVE, directory, where], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert r.returncode == -signal.SIGKILL, r.stderr[-3000:]
+    assert "saving 3" in r.stdout and "epoch 3 saved" not in r.stdout
+    left = sorted(os.listdir(directory))
+    partial = [n for n in left if n.startswith("3.")]  # epoch 3's unfinished folder, with some files in it
+    assert "3" not in left and partial and any(f for _, _, f in os.walk(os.path.join(directory, partial[0]))), left
+
+    like = {"w": np.zeros((64, 64), np.float32), "epoch": np.array(0, np.int32)}
+    ck = checkpoint.TrainCheckpoints(directory, keep=3, warn=pytest.fail)  # no fallback is needed
+    assert ck.steps() == [1, 2]
+    state, host = ck.restore(like)
+    assert host == {"evals": [{"epoch": 2}]} and int(state["epoch"]) == 2
+    np.testing.assert_array_equal(np.asarray(state["w"]), np.full((64, 64), 2.0, np.float32))
+    # the run goes on: epoch 3 saves over the remains of the killed save and restores
+    ck.save(3, {"w": np.full((64, 64), 3.0, np.float32), "epoch": np.array(3, np.int32)}, {"evals": [{"epoch": 3}]})
+    assert ck.steps() == [1, 2, 3]
+    state, host = ck.restore(like)
+    assert host == {"evals": [{"epoch": 3}]} and int(state["epoch"]) == 3
+    ck.close()
