@@ -184,7 +184,8 @@ def load_base(cfg, policy):
 
 def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, videos: bool = True,
                     sampler=None) -> dict:
-    """Evaluate and write eval/<tag>.json and .md (and a GIF of some episodes); returns the summary.
+    """Evaluate and write eval/<tag>.json and .md (and a GIF of some episodes); returns the summary, with
+    each episode's outcome as ``episodes`` (``episode_outcomes``).
     With ``sampler`` (``_sampler``), also the sampling policy at ``ttrl.temperature`` on the same states, as
     the summary's ``sampled`` entry."""
     import jax
@@ -202,6 +203,7 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
     names = list(env.suite.task_names)
     summary = evaluate.summarize(success, names, cfg.eval.inits, env.suite.name)
     summary["tag"], summary["states"] = tag, cfg.env.states
+    summary["episodes"] = episode_outcomes(success)
     if sampler is not None:  # a fixed key: every evaluation of a run draws the same noise
         sampled = np.asarray(sampler(params, cfg.ttrl.temperature, jax.random.PRNGKey(cfg.seed))[0])
         summary["sampled"] = evaluate.summarize(sampled, names, cfg.eval.inits, env.suite.name)
@@ -220,6 +222,20 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
         idx = evaluate.video_episodes(env.n_tasks, cfg.eval.inits, n_videos)
         _videos(cfg, env, np.asarray(qpos), np.asarray(first)[idx], success[idx], tag)
     return summary
+
+
+def episode_outcomes(success) -> str:
+    """Each episode's greedy success as one character, "1" or "0", task-major like the evaluator."""
+    import numpy as np
+
+    return "".join("1" if x else "0" for x in np.asarray(success, bool).reshape(-1))
+
+
+def identical_episodes(before: dict, after: dict) -> bool:
+    """Whether two evaluations of a run (its ``host["evals"]`` entries) of different epochs had the same
+    outcome in every episode; False where either does not record its episodes."""
+    a, b = before.get("episodes"), after.get("episodes")
+    return before.get("epoch") != after.get("epoch") and bool(a) and a == b
 
 
 def _sampler(cfg, env, policy, stats):
@@ -315,7 +331,8 @@ def run_ttrl(cfg):
         tag = f"epoch_{epoch:04d}"
         videos = epoch in (0, epochs)
         s = evaluate_policy(cfg, env, policy, stats, st.params, tag, evaluator, videos=videos, sampler=sampler)
-        entry = {"epoch": epoch, "success": s["overall"]["rate"], "ci95": s["overall"]["ci95"]}
+        entry = {"epoch": epoch, "success": s["overall"]["rate"], "ci95": s["overall"]["ci95"],
+                 "episodes": s["episodes"]}
         row = {"epoch": epoch, "eval_success": s["overall"]["rate"]}
         if "sampled" in s:
             entry.update(sampled=s["sampled"]["overall"]["rate"], sampled_ci95=s["sampled"]["overall"]["ci95"])
@@ -406,6 +423,10 @@ def _before_after(cfg, evals, r) -> str:
             sampled = f"| {100 * e['sampled']:.1f}% | [{100 * e['sampled_ci95'][0]:.1f}, {100 * e['sampled_ci95'][1]:.1f}] |"
         lines.append(f"| {name} | {e['epoch']} | {100 * e['success']:.1f}% | "
                      f"[{100 * e['ci95'][0]:.1f}, {100 * e['ci95'][1]:.1f}] {sampled}")
+    if identical_episodes(b, a):  # a rate that did not move can hide swapped episodes; this says none swapped
+        lines.append(f"before and after are identical episode by episode ({len(a['episodes'])} greedy episodes, "
+                     "each with the same outcome): training changed the outcome of no greedy episode (e.g. "
+                     "ttrl.lr: 0, or updates too small to flip one)")
     if not math.isnan(r):
         lines.append(f"confidence-vs-success correlation of the early rollouts: r = {r:.2f}")
     return "\n".join(lines)
