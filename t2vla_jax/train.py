@@ -29,6 +29,7 @@ import json
 import os
 import sys
 import time
+import weakref
 
 import t2vla_jax  # noqa: F401  (JAX set-up first)
 
@@ -197,6 +198,9 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
     if evaluator is None:
         evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
                                             n_videos=cfg.eval.videos, states=cfg.env.states)
+    compiles = "; its first call compiles it, ~1 min on CPU" if _first_call(evaluator) else ""
+    _say(f"[eval] {tag}: evaluating {env.n_tasks * cfg.eval.inits} episodes ({env.n_tasks} tasks x {cfg.eval.inits} "
+         f"{cfg.env.states} states, greedy{' and sampled' if sampler is not None else ''}{compiles}) ...")
     t0 = time.time()
     success, first, qpos = evaluator(params)
     success = np.asarray(success)
@@ -222,6 +226,16 @@ def evaluate_policy(cfg, env, policy, stats, params, tag: str, evaluator=None, v
         idx = evaluate.video_episodes(env.n_tasks, cfg.eval.inits, n_videos)
         _videos(cfg, env, np.asarray(qpos), np.asarray(first)[idx], success[idx], tag)
     return summary
+
+
+_CALLED = weakref.WeakSet()  # evaluators called already (compiled) in this process
+
+
+def _first_call(fn) -> bool:
+    if fn in _CALLED:
+        return False
+    _CALLED.add(fn)
+    return True
 
 
 def episode_outcomes(success) -> str:
@@ -346,6 +360,9 @@ def run_ttrl(cfg):
     if start == 0:
         before = do_eval(0, state)
         _say(_table_line("before (epoch 0)", before))
+    if start < epochs:  # the first call of the jitted epoch compiles it before it runs
+        _say(f"[ttrl] compiling the epoch (first call, ~1 min on CPU, less from the compilation cache), then "
+             f"epochs {start + 1}-{epochs} ...")
     bar = _progress(cfg, epochs, f"ttrl {cfg.reward.mode}")
     bar.update(start)
     scatter = {"confidence": [], "success": []}
@@ -386,6 +403,9 @@ def run_ttrl(cfg):
             ev = do_eval(epoch + 1, state)["overall"]["rate"]
         if (epoch + 1) % cfg.ttrl.checkpoint_every == 0 or epoch + 1 == epochs:
             ckpts.save(epoch + 1, state, host)
+        if not cfg.progress:  # no bar: one line an epoch, so the run is not silent
+            _say(f"[ttrl] epoch {epoch + 1}/{epochs}: train success {metrics['train_success']:.2f}, reward "
+                 f"{metrics['reward']:.3f}, confidence {metrics['confidence']:.2f}, {dt:.0f} s")
         bar.update(1)
         bar.set_postfix(train=f"{metrics['train_success']:.2f}", r=f"{metrics['reward']:.3f}",
                         c=f"{metrics['confidence']:.2f}", eval=f"{ev:.2f}", s=f"{dt:.1f}")
