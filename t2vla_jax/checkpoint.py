@@ -104,8 +104,9 @@ def _not_an_orbax_task(record: logging.LogRecord) -> bool:
 def _mute_abandoned_reads() -> None:
     """A failed restore leaves Orbax's other reads pending. Each reports its own copy of the error (a
     screenful of TensorStore spec) when it is collected, as late as interpreter exit: as an unraisable
-    exception of its coroutine, as "Event loop is closed" from its TensorStore callback, or as asyncio's
-    "Task exception was never retrieved". Drop those reports (and pass every other one on)."""
+    exception of its coroutine, as "Event loop is closed" from its TensorStore callback (through the
+    unraisable hook or sys.excepthook), or as asyncio's "Task exception was never retrieved". Drop those
+    reports (and pass every other one on)."""
     previous = sys.unraisablehook
     if not getattr(previous, "_orbax_reads_muted", False):
         def hook(unraisable):
@@ -114,6 +115,15 @@ def _mute_abandoned_reads() -> None:
 
         hook._orbax_reads_muted = True
         sys.unraisablehook = hook
+    previous_except = sys.excepthook
+    if not getattr(previous_except, "_orbax_reads_muted", False):
+        # TensorStore reports a callback's error through PyErr_Print, that is sys.excepthook
+        def except_hook(kind, value, tb):
+            if not (isinstance(value, RuntimeError) and str(value) == "Event loop is closed"):
+                previous_except(kind, value, tb)
+
+        except_hook._orbax_reads_muted = True
+        sys.excepthook = except_hook
     logging.getLogger("asyncio").addFilter(_not_an_orbax_task)  # added once: a filter list holds no duplicates
 
 
@@ -159,12 +169,14 @@ class TrainCheckpoints:
         if not steps:
             raise CheckpointError(f"no checkpoint in {self.directory}")
         failed = []
+        # before the first attempt: a failing read's TensorStore callbacks can report before its exception
+        # reaches the except clause below
+        _mute_abandoned_reads()
         for i, step in enumerate(steps):
             try:
                 with _Quiet():
                     out = self._restore(step, like)
             except Exception as e:  # Orbax, TensorStore and JSON errors alike: the file is what is wrong
-                _mute_abandoned_reads()
                 failed.append(step)
                 then = f"trying epoch {steps[i + 1]}" if i + 1 < len(steps) else "no earlier checkpoint is kept"
                 self._warn(f"[checkpoint] WARNING: epoch {step} ({os.path.join(self.directory, str(step))}) does "

@@ -132,7 +132,7 @@ def test_non_finite_stops_the_run_cleanly(setup):
 
 
 # A process that saves epochs 1 and 2 of a small state, then SIGKILLs itself inside the save of epoch 3:
-# "host" as the JSON item is written, once the state's first array files are on disk, "finalize" with
+# "arrays" once the state's array files are committed (before its metadata is written), "finalize" with
 # every file of epoch 3 written but not yet renamed into place.
 _KILLED_SAVE = r"""
 import asyncio, os, signal, sys
@@ -141,6 +141,7 @@ import t2vla_jax
 from t2vla_jax.checkpoint import TrainCheckpoints
 import orbax.checkpoint as ocp
 from orbax.checkpoint._src.path import atomicity
+from orbax.checkpoint._src.handlers import base_pytree_checkpoint_handler
 
 directory, where = sys.argv[1], sys.argv[2]
 state = lambda e: {"w": np.full((64, 64), float(e), np.float32), "epoch": np.array(e, np.int32)}
@@ -151,18 +152,12 @@ for e in (1, 2):
 def die(*a, **k):
     os.kill(os.getpid(), signal.SIGKILL)
 
-async def host_once_arrays_are_on_disk(self, directory, *a, **k):
-    # the items are saved concurrently: wait until the state's array files appear, then die
-    step_dir = os.path.dirname(str(directory))
-    for _ in range(2000):
-        state_dirs = [os.path.join(step_dir, n) for n in os.listdir(step_dir) if n.startswith("state")]
-        if any(files for d in state_dirs for _, _, files in os.walk(d)):
-            break
-        await asyncio.sleep(0.005)
+async def arrays_written(*a, **k):
+    # the state's array files are committed; its metadata, the host item and the rename are not
     die()
 
-if where == "host":
-    ocp.JsonCheckpointHandler.async_save = host_once_arrays_are_on_disk
+if where == "arrays":
+    base_pytree_checkpoint_handler.BasePyTreeCheckpointHandler._write_metadata_after_commits = arrays_written
 else:
     atomicity.AtomicRenameTemporaryPath.finalize = die
 print("saving 3", flush=True)
@@ -171,7 +166,7 @@ print("epoch 3 saved", flush=True)
 """
 
 
-@pytest.mark.parametrize("where", ["host", "finalize"])
+@pytest.mark.parametrize("where", ["arrays", "finalize"])
 def test_kill_during_a_checkpoint_save_keeps_the_last_good_one(tmp_path, where):
     directory = str(tmp_path / "checkpoints")
     r = subprocess.run([sys.executable, "-c", _KILLED_SAVE, directory, where], capture_output=True, text=True,
