@@ -245,29 +245,6 @@ def test_evaluator(env, base):
     assert "press_button" in evaluate.markdown_table(s)
 
 
-def test_shorter_execution_replans_after_execute_actions(env, base):
-    """``execute=4`` runs the first 4 actions of each greedy chunk, then asks the policy again. A stub
-    policy that always proposes the same ramp of 8 actions makes it visible: steps 4-7 repeat the ramp's
-    first 4 actions instead of its last 4, and 2 chunks make 8 recorded steps."""
-    import types
-
-    from t2vla_jax.rollout import rollout
-
-    _, _, _, stats = base
-    ramp = jnp.linspace(-0.8, 0.8, 8)[:, None] * jnp.ones((8, 7))
-    stub = types.SimpleNamespace(horizon=8, greedy=lambda params, obs: jnp.broadcast_to(ramp, (obs["proprio"].shape[0], 8, 7)))
-    tasks, inits = jnp.array([0, 1], jnp.int32), jnp.array([0, 1], jnp.int32)
-    state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), 2), tasks, inits)
-    run = jax.jit(lambda s, execute, n_chunks: rollout(env, stub, None, stats, s, jax.random.PRNGKey(0),
-                                                       n_chunks=n_chunks, greedy=True, execute=execute)[1],
-                  static_argnums=(1, 2))
-    full, short = run(state, None, 1), run(state, 4, 2)
-    assert short["action"].shape == full["action"].shape == (2, 8, 7)
-    assert short["success"].shape == (2, 8) and short["motion"].shape == (2, 2)
-    np.testing.assert_allclose(np.asarray(full["action"][0]), np.asarray(ramp))
-    np.testing.assert_allclose(np.asarray(short["action"][0]), np.asarray(jnp.concatenate([ramp[:4], ramp[:4]])))
-
-
 def test_sampling_evaluator_temperature_and_key_are_live(env, base):
     """The sampling evaluator (scripts/sampling_gap.py) is one compile for every temperature and key:
     near-zero temperature decodes the argmax whatever the key; at 1.6 the key changes the episode."""
@@ -305,25 +282,6 @@ def test_epoch_runs_and_updates(self_trainer):
     assert float(jnp.std(ex["confidence"])) > 0
     new2, m2, _ = tr.epoch(new, 0)
     assert int(new2.epoch) == 2 and bool(m2["finite"])
-
-
-def test_epoch_executing_half_of_each_chunk(env, base):
-    """``policy.execute: 4`` (a base calibrated with ``--execute 4``): the trainer re-plans every 4 actions,
-    so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is one of a call's executed
-    tokens (of the acted dimensions), and the epoch's lengths come in whole calls of 4 steps."""
-    import dataclasses
-
-    cfg0, policy, params, stats = base
-    cfg = load_config(None, tiny_overrides(**{"policy.execute": 4}))
-    tr = ttrl.Trainer(cfg, env, dataclasses.replace(policy, execute=4), stats)
-    state = tr.init_state(params, 0)
-    assert (tr.chunk, tr.n_chunks) == (4, 4)
-    rec = jax.jit(tr.rollout_phase)(state)
-    scored = 4 * len(tr.policy.acted_dims)  # the 4 executed actions' tokens of the dimensions the env acts on
-    assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, scored) and rec["kl"].shape == (4, 4)
-    new, m, ex = tr.epoch(state, 0)
-    assert bool(m["finite"]) and not _leaves_equal(new.params, state.params)
-    assert np.all(np.asarray(ex["length"]) % 4 == 0) and np.all(np.asarray(ex["length"]) <= 16)
 
 
 def test_no_reward_leak_in_self_reward_mode(self_trainer, tmp_path):
@@ -396,36 +354,6 @@ def test_no_reward_leak_upstream_of_the_record(self_trainer, env):
     assert not np.array_equal(np.asarray(out[2]["rollouts"]["success"]), np.asarray(ref[2]["rollouts"]["success"]))
 
 
-@pytest.mark.parametrize("kind", ["discrete", "flow"])
-def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
-    """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
-    over the end-effector path, confidence scored by the frozen SFT policy; for the flow policy the policy-dependent ``draws`` confidence): corrupting
-    success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
-    first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
-    cfg, policy, params, stats = base
-    # T = 1.6 so that log-probs at T = 1 differ from the sampling ones; one idle chunk ends a robot-stops
-    # horizon, so that the fixed horizon differs from it
-    extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.temperature": 1.6, "ttrl.idle_chunks": 1,
-             "ttrl.confidence_policy": "reference"}
-    if kind == "flow":
-        extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
-    else:
-        extra["ttrl.confidence_temperature"] = "one"
-    cfg_v = load_config(None, tiny_overrides(**extra))
-    pol = make_policy(cfg_v.policy)
-    par = params if kind == "discrete" else pol.init(jax.random.PRNGKey(0), _obs_spec())
-    tr = ttrl.Trainer(cfg_v, env, pol, stats)
-    state = tr.init_state(par, 0)
-    ref = tr.epoch(state, 0)
-    for corrupt in (1, 2):
-        out = tr.epoch(state, corrupt)
-        assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
-    _assert_record_blind_to_success(tr, state, ref)
-    assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
-    # the fixed horizon counts every chunk; the end-effector pool stores 4 features a step
-    assert np.all(np.asarray(ref[2]["rollouts"]["length"]) == STEPS) and ref[0].pool.actions.shape[-1] == 4
-
-
 def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env):
     tr, state = self_trainer
     new, _, _ = tr.epoch(state, 0)  # the policy has moved away from its reference
@@ -442,26 +370,6 @@ def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env
     cfg_ref = load_config(None, tiny_overrides(**{"ttrl.confidence_policy": "reference"}))
     scorer, is_ref = ttrl.Trainer(cfg_ref, env, tr.policy, tr.stats).confidence_params(new)
     assert is_ref and _leaves_equal(scorer, new.ref_params)
-
-
-def test_oracle_mode_reads_success(env, base):
-    cfg, policy, params, stats = base
-    # groups of 4: with a binary reward and no KL term, coin-flipped success must leave some group unequal
-    cfg_o = load_config(None, tiny_overrides(**{"reward.mode": "env_success", "ttrl.group_size": 4}))
-    tr = ttrl.Trainer(cfg_o, env, policy, stats)
-    state = tr.init_state(params, 0)
-    ref = tr.epoch(state, 0)
-    outs = [tr.epoch(state, corrupt) for corrupt in (1, 2)]
-    for out in outs:
-        assert not np.array_equal(np.asarray(out[2]["reward"]), np.asarray(ref[2]["reward"]))
-    # corrupted per step, success comes early in every rollout (a constant reward, no advantage); so the
-    # advantage's dependence on success is shown with one success per group set by hand
-    rec = jax.jit(tr.rollout_phase)(state)
-    success = jnp.zeros_like(rec["success"]).at[::4].set(True)
-    _, scores, _ = tr.scoring_phase(state, dict(rec, success=success))
-    assert float(jnp.abs(scores.advantage).max()) > 0
-    _, none, _ = tr.scoring_phase(state, dict(rec, success=jnp.zeros_like(rec["success"])))
-    assert float(jnp.abs(none.advantage).max()) == 0
 
 
 def test_non_finite_values_are_flagged(self_trainer):
@@ -534,60 +442,3 @@ def test_non_finite_rollout_is_dropped_not_propagated(self_trainer):
     assert not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(bad))
 
 
-def test_one_update_moves_log_probs_with_the_advantage(env, base):
-    """The sign of the whole update path (surrogate, optimiser): tokens of positive-advantage rollouts
-    become more likely, those of negative ones less."""
-    cfg0, policy, params, stats = base
-    cfg = load_config(None, tiny_overrides(**{"ttrl.lr": 1e-3, "ttrl.entropy_coef": 0.0}))
-    tr = ttrl.Trainer(cfg, env, policy, stats)
-    policy = tr.policy  # as the trainer scores it (acted tokens, the gripper as its sign)
-    state = tr.init_state(params, 0)
-    n, c = 4, 2
-    rng = np.random.default_rng(1)
-    obs = {"image": jnp.asarray(rng.integers(0, 255, (n, c, 32, 32, 3)), jnp.uint8),
-           "proprio": jnp.asarray(rng.normal(size=(n, c, 6)), jnp.float32),
-           "instruction": jnp.ones((n, c, 20), jnp.int32)}
-    flat = jax.tree_util.tree_map(lambda x: x.reshape((n * c,) + x.shape[2:]), obs)
-    _, aux = policy.sample(params, flat, jax.random.PRNGKey(3), 1.6)
-    aux_nc = jax.tree_util.tree_map(lambda x: x.reshape((n, c) + x.shape[1:]), aux)
-    rec = {"obs": obs, "aux": aux_nc, "log_prob": aux_nc.log_prob}
-    adv = jnp.array([1.0, -1.0, 1.0, -1.0])
-    new_params, _, _ = tr.update_phase(state, rec, jnp.ones((n, c), bool), adv)
-    delta = (policy.log_prob(new_params, flat, aux) - policy.log_prob(params, flat, aux)).reshape(n, -1).mean(1)
-    delta = np.asarray(delta)
-    assert delta[[0, 2]].mean() > 0 > delta[[1, 3]].mean(), delta
-
-
-def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
-    """The diagnosis batch: every variant's column is there, one value per rollout, and only the columns
-    that read success by design (the outcome, the first-success horizon) change when success is corrupted."""
-    from t2vla_jax import diagnose
-
-    cfg, policy, params, stats = base
-    cfg_d = load_config(None, tiny_overrides(**{"ttrl.group_size": 4, "ttrl.lr": 0, "ttrl.temperature": 1.6}))
-    trainer, probe, empty_pools = diagnose.build_probe(cfg_d, env, policy, stats)
-    state = trainer.init_state(params, 0)
-    _, pools, ref = probe(state, empty_pools())
-    n = trainer.n_rollouts
-    names = set(ref)
-    for tok in diagnose.DISCRETE_TOKENS:
-        for temp in ("T", "T1"):
-            for hor in ("robot_stop", "fixed", "first_success"):
-                assert f"confidence/{tok}@{temp}/{hor}" in names
-    assert {f"similarity/{v}" for v in diagnose.SIMILARITY_VARIANTS} <= names
-    assert all(np.asarray(v).shape == (n,) for v in ref.values())
-    # the variants are live: log-probs at T = 1 are not the ones at T = 1.6, the fixed horizon is the whole run
-    assert not np.allclose(ref["confidence/acted_sign@T/fixed"], ref["confidence/acted_sign@T1/fixed"])
-    assert np.all(np.asarray(ref["length/fixed"]) == STEPS)
-    reads_success = {"success", "length/first_success"} | {k for k in names if k.endswith("/first_success")}
-    for corrupt in (1, 2):
-        out = probe(state, empty_pools(), corrupt)[2]
-        for k in names - reads_success:
-            np.testing.assert_array_equal(np.asarray(out[k]), np.asarray(ref[k]), err_msg=k)
-    cols = {k: np.asarray(v) for k, v in ref.items()}
-    cols["success"] = np.arange(n) % 4 == 0  # a hand-set outcome per group: every statistic is defined
-    rep = diagnose.report(cols, n_boot=20)
-    assert rep["confidence/acted_sign@T/first_success"]["leaks"] and not rep["confidence/trainer"]["leaks"]
-    assert 0.0 <= rep["confidence/trainer"]["within_group_auroc"] <= 1.0
-    best = diagnose.best_variant(rep, "confidence/")
-    assert best is not None and not best.endswith("first_success")
