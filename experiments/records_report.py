@@ -21,23 +21,6 @@ import numpy as np
 from t2vla_jax import runlog, signal_stats
 
 
-def within_group_r(score, success, group) -> float:
-    """Pearson r of score and success after subtracting each group's means (groups without both
-    outcomes carry nothing and are left out)."""
-    xs, ys = [], []
-    for g in np.unique(group):
-        m = group == g
-        if success[m].min() == success[m].max():
-            continue
-        xs.append(score[m] - score[m].mean())
-        ys.append(success[m] - success[m].mean())
-    if not xs:
-        return float("nan")
-    x, y = np.concatenate(xs), np.concatenate(ys)
-    den = np.sqrt((x * x).sum() * (y * y).sum())
-    return float((x * y).sum() / den) if den > 0 else float("nan")
-
-
 def epoch_rows(cols: dict) -> list[dict]:
     rows = []
     valid = cols["valid"].astype(bool)
@@ -53,8 +36,8 @@ def epoch_rows(cols: dict) -> list[dict]:
             "auroc_confidence": signal_stats.within_group_auroc(conf, s, g),
             "auroc_advantage": signal_stats.within_group_auroc(adv, s, g),
             "top1_lift_confidence": signal_stats.top1_lift(conf, s, g),
-            "r_within_confidence": within_group_r(conf, s, g),
-            "r_within_advantage": within_group_r(adv, s, g),
+            "r_within_confidence": signal_stats.within_group_r(conf, s, g),
+            "r_within_advantage": signal_stats.within_group_r(adv, s, g),
             "w": float(np.mean(cols["w"][m])),
         })
     return rows

@@ -85,7 +85,7 @@ def build_probe(cfg, env, raw_policy, stats):
             obs, sample_aux = ttrl.flatten_chunks(rec["obs"]), ttrl.flatten_chunks(rec["aux"])
             for name, pol in scorers.items():
                 terms[f"{name}@T"] = pol.log_prob(state.params, obs, sample_aux).reshape(n, c, -1)
-                terms[f"{name}@T1"] = ttrl.log_prob_at_one(pol, state.params, rec)
+                terms[f"{name}@T1"] = ttrl.rescored_log_prob(pol, state.params, rec, at_one=True)
         else:
             key = jax.random.fold_in(state.rng, 7)
             terms["sde"] = rec["log_prob"]

@@ -65,6 +65,20 @@ def top1_lift(score, success, group) -> float:
     return float(parts.mean()) if parts.size else float("nan")
 
 
+def within_group_r(score, success, group) -> float:
+    """Pearson r of score and success once each group's means are subtracted, over the groups with both
+    outcomes (the others carry nothing); nan if there are none."""
+    score, success = np.asarray(score, float), np.asarray(success, float)
+    _, members = _groups(group)
+    mixed = [m for m in members if success[m].min() != success[m].max()]
+    if not mixed:
+        return float("nan")
+    x = np.concatenate([score[m] - score[m].mean() for m in mixed])
+    y = np.concatenate([success[m] - success[m].mean() for m in mixed])
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
 def pearson_r(x, y) -> float:
     x, y = np.asarray(x, float), np.asarray(y, float)
     if x.size < 2 or np.std(x) == 0 or np.std(y) == 0:

@@ -198,11 +198,6 @@ def rescored_log_prob(policy, params, rec, at_one: bool = False):
     return policy.log_prob(params, flatten_chunks(rec["obs"]), aux).reshape(n, c, -1)
 
 
-def log_prob_at_one(policy, params, rec):
-    """(N, C, L) the recorded chunks' log-probs re-scored at temperature 1 (``confidence_temperature: one``)."""
-    return rescored_log_prob(policy, params, rec, at_one=True)
-
-
 def flow_chunk_confidence(policy, params, rec, chunk, key):
     """(N, C, 1) the flow policy's policy-dependent density of each executed chunk (``policy.confidence``)."""
     n, c = rec["log_prob"].shape[:2]

@@ -69,3 +69,13 @@ def test_decile_r_and_degenerate_inputs():
     assert ss.decile_r(x, x > 50) > 0.8
     assert np.isnan(ss.decile_r(x[:5], x[:5] > 2))
     assert np.isnan(ss.pearson_r([1, 1, 1], [0, 1, 0]))
+
+
+def test_within_group_r_ignores_groups_with_one_outcome_and_group_offsets():
+    success = np.array([1, 0, 1, 0, 1, 1], bool)
+    group = np.array([0, 0, 1, 1, 2, 2])
+    # group 1's scores sit 100 higher: only the offsets within groups count; group 2 has one outcome
+    score = np.array([1.0, 0.0, 101.0, 100.0, -5.0, 7.0])
+    assert ss.within_group_r(score, success, group) == pytest.approx(1.0)
+    assert ss.within_group_r(-score, success, group) == pytest.approx(-1.0)
+    assert np.isnan(ss.within_group_r(score, np.ones(6, bool), group))
