@@ -97,8 +97,12 @@ def _abandoned_read(unraisable) -> bool:
 
 
 def _not_an_orbax_task(record: logging.LogRecord) -> bool:
-    """False for asyncio's "Task exception was never retrieved" (or "destroyed but pending") of an Orbax read."""
-    return f"{os.sep}orbax{os.sep}" not in record.getMessage()
+    """False for asyncio's "Task exception was never retrieved" (or "destroyed but pending") of an Orbax
+    read, and its "Future exception was never retrieved" of the TensorStore read beneath it (whose report
+    names no Orbax file, only the TensorStore spec)."""
+    message = record.getMessage()
+    return f"{os.sep}orbax{os.sep}" not in message and not (
+        "exception was never retrieved" in message and "tensorstore_spec" in message)
 
 
 def _mute_abandoned_reads() -> None:

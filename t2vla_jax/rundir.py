@@ -96,6 +96,11 @@ def fingerprint_diff(old: dict, new: dict) -> dict:
     return {k: (old[k], new[k]) for k in new if k in old and old[k] != new[k]}
 
 
+def _fields(diff: dict) -> str:
+    """``{field: (was, is)}`` as "field: was -> is; ..." for an error message."""
+    return "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in diff.items())
+
+
 def _uses_ttrl(cfg) -> bool:
     return cfg.stage in ("ttrl", "pipeline")
 
@@ -115,9 +120,8 @@ def check(cfg) -> None:
         old = read_fingerprint(cfg)
         diff = fingerprint_diff(old, fingerprint(cfg)) if old is not None else {}
         if diff:
-            fields = "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in diff.items())
             raise RunDirError(f"resume=true: the config differs from the run in {where} ({FINGERPRINT}, old -> new) "
-                              f"in {fields}; resume with the run's values, pass overwrite=true to replace it, or "
+                              f"in {_fields(diff)}; resume with the run's values, pass overwrite=true to replace it, or "
                               "choose another run_dir")
         if epochs[-1] > cfg.ttrl.epochs:
             raise RunDirError(f"resume=true: the run in {where} has reached epoch {epochs[-1]}, past "
@@ -182,9 +186,8 @@ def check_kept_sft(cfg) -> None:
         if key in made and made[key] != value:
             diff[field] = (made[key], value)
     if diff:
-        fields = "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in diff.items())
         raise RunDirError(f"resume=true keeps the SFT policy in {cfg.sft_dir}, made with other settings (kept -> "
-                          f"config) in {fields}; resume with its values, pass overwrite=true with resume=false to "
+                          f"config) in {_fields(diff)}; resume with its values, pass overwrite=true with resume=false to "
                           "train it again, or choose another run_dir")
     try:
         check_base_matches(cfg, meta)
