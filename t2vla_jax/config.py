@@ -124,7 +124,7 @@ class RewardConfig:
 @dataclasses.dataclass
 class TTRLConfig:
     # The defaults are the engine settings under which the env-success oracle lifts the 1-shot bases
-    # (docs/RESULTS.md, "Test-time RL that improves a policy"); configs/paper_ttrl.yaml keeps the paper's.
+    # (docs/RESULTS.md, "The trainer's defaults"); configs/paper_ttrl.yaml keeps the paper's.
     epochs: int = 300
     groups: int = 64  # GRPO groups per epoch: (task, initial state) pairs
     group_size: int = 8  # rollouts per group

@@ -83,7 +83,7 @@ def train(policy, data: dict, *, steps: int, batch_size: int, lr: float, weight_
     (demos.OBJECT_FRAMES; policy.object_frame).
     ``augment_px``: random image shifts of up to that many pixels (0: none). A shift moves every object
     in the image while the proprio (the gripper's true position) stays, so it blurs where an object is
-    relative to the gripper by about as many pixels (docs/RESULTS.md, "The shift augmentation").
+    relative to the gripper by about as many pixels (experiments/LOG.md, "Larger images and keypoints").
     """
     stats = demos_lib.action_stats(data)
     # The auxiliary object-position loss (policy.object_aux > 0) needs the dataset's object positions.

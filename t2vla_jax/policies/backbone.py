@@ -59,7 +59,7 @@ class SpatialSoftmax(nn.Module):
     """Expected image coordinates (x, y in [-1, 1]) of ``n`` learned feature maps, each a softmax over
     positions (Levine et al. 2016, "End-to-end training of deep visuomotor policies"). A coordinate is
     a weighted mean over the whole map, so it resolves positions finer than one stride-2 patch token,
-    which is what grasping a 2-pixel cube needs (docs/RESULTS.md, "Why cubes are missed")."""
+    which is what grasping a 2-pixel cube needs (experiments/LOG.md, "Why cubes are missed")."""
 
     n: int
 
@@ -139,7 +139,7 @@ class Backbone(nn.Module):
 class ObjectHead(nn.Module):
     """Predicts the standardised positions of the plan step's objects (OBJECT_DIMS) from the mean of the
     backbone's query tokens. Trained only as an auxiliary SFT loss (``policy.object_aux``): behaviour
-    cloning alone learns to discard where the object is (docs/RESULTS.md, "Position probe"), and this
+    cloning alone learns to discard where the object is (experiments/LOG.md, "Why cubes are missed"), and this
     loss makes the features the action head reads carry it."""
 
     @nn.compact
