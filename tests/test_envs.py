@@ -55,7 +55,8 @@ def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
     assert s.obs["instruction"].shape == (n, tokenizer.MAX_TOKENS) and s.obs["instruction"].dtype == jnp.int32
     assert env.observation_size["image"] == (IMG, IMG, 3) and env.action_size == 7
     s2 = step(s, jnp.zeros((n, 7)))
-    assert jax.tree_util.tree_map(lambda a, b: a.shape == b.shape and a.dtype == b.dtype, s.obs, s2.obs)
+    same = jax.tree_util.tree_map(lambda a, b: a.shape == b.shape and a.dtype == b.dtype, s.obs, s2.obs)
+    assert all(jax.tree_util.tree_leaves(same)), same  # every observation field keeps its shape and dtype
     assert s2.info["step"].tolist() == [1] * n
     assert not bool(s2.done.any())
     assert not bool(s2.metrics["success"].any())  # nothing is solved at the start

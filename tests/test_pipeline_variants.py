@@ -20,7 +20,8 @@ from test_pipeline import (STEPS, TASKS, _assert_record_blind_to_success, _leave
 def test_shorter_execution_replans_after_execute_actions(env, base):
     """``execute=4`` runs the first 4 actions of each greedy chunk, then asks the policy again. A stub
     policy that always proposes the same ramp of 8 actions makes it visible: steps 4-7 repeat the ramp's
-    first 4 actions instead of its last 4, and 2 chunks make 8 recorded steps."""
+    first 4 actions instead of its last 4, and 2 chunks make 8 recorded steps. (One compiled rollout: the
+    default, all 8 executed, is what every other rollout test runs.)"""
     import types
 
     from t2vla_jax.rollout import rollout
@@ -30,13 +31,10 @@ def test_shorter_execution_replans_after_execute_actions(env, base):
     stub = types.SimpleNamespace(horizon=8, greedy=lambda params, obs: jnp.broadcast_to(ramp, (obs["proprio"].shape[0], 8, 7)))
     tasks, inits = jnp.array([0, 1], jnp.int32), jnp.array([0, 1], jnp.int32)
     state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), 2), tasks, inits)
-    run = jax.jit(lambda s, execute, n_chunks: rollout(env, stub, None, stats, s, jax.random.PRNGKey(0),
-                                                       n_chunks=n_chunks, greedy=True, execute=execute)[1],
-                  static_argnums=(1, 2))
-    full, short = run(state, None, 1), run(state, 4, 2)
-    assert short["action"].shape == full["action"].shape == (2, 8, 7)
+    short = jax.jit(lambda s: rollout(env, stub, None, stats, s, jax.random.PRNGKey(0), n_chunks=2, greedy=True,
+                                      execute=4)[1])(state)
+    assert short["action"].shape == (2, 8, 7)
     assert short["success"].shape == (2, 8) and short["motion"].shape == (2, 2)
-    np.testing.assert_allclose(np.asarray(full["action"][0]), np.asarray(ramp))
     np.testing.assert_allclose(np.asarray(short["action"][0]), np.asarray(jnp.concatenate([ramp[:4], ramp[:4]])))
 
 

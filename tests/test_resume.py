@@ -38,7 +38,9 @@ def setup(tmp_path_factory):
                  f"ttrl.epochs={EPOCHS}", "ttrl.groups=2", "ttrl.group_size=2", "ttrl.minibatches=1", "ttrl.checkpoint_every=1",
                  "ttrl.keep_checkpoints=2", "eval.inits=2", "eval.every=3", "eval.videos=0",
                  f"ttrl.base={root / 'base'}", "ttrl.lr=1e-3"]
+    # restarts are what these tests exercise, so every process of the module shares one compilation cache
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "xla_cache"))
+    env.pop("T2VLA_NO_COMPILE_CACHE", None)
     return root, overrides, env
 
 
@@ -57,17 +59,50 @@ def _rows(run_dir):
     return [{k: v for k, v in r.items() if k != "epoch_s"} for r in read_jsonl(os.path.join(run_dir, "metrics.jsonl"))]
 
 
-def test_killed_run_resumes_to_the_same_result(setup):
+@pytest.fixture(scope="module")
+def uninterrupted(setup):
+    """The run that is never killed: its folder, and its console."""
     root, overrides, env = setup
     full = root / "full"
     r = subprocess.run(_cmd(overrides, full), env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
+    return full, r.stdout
+
+
+def _final_states(overrides, *run_dirs):
+    """The last TrainState of each run folder, restored into the trainer's own structure, and the base's."""
+    from envs.env import make_suite
+    from t2vla_jax.ttrl import Trainer
+
+    cfg = load_config("configs/default.yaml", overrides)
+    policy = make_policy(cfg.policy)
+    meta = checkpoint.load_policy_meta(cfg.base_dir)
+    params = checkpoint.load_policy(cfg.base_dir, policy.init(jax.random.PRNGKey(1), _SPEC))
+    tr = Trainer(cfg, make_suite("goal", tasks=cfg.env.tasks)[0], policy, ActionStats.from_json(meta["action_stats"]))
+    like = tr.init_state(params, cfg.seed)
+    out = []
+    for d in run_dirs:
+        ck = checkpoint.TrainCheckpoints(str(d / "checkpoints"))
+        assert ck.latest() == EPOCHS, (d, ck.steps())
+        out.append(ck.restore(like))
+        ck.close()
+    return out, params
+
+
+def _assert_same_state(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_killed_run_resumes_to_the_same_result(setup, uninterrupted):
+    root, overrides, env = setup
+    full, stdout = uninterrupted
     # the run folder: resolved config, evaluations, TensorBoard events, plots, the before/after table
     for rel in ("config.yaml", "result.json", "eval/epoch_0000.json", "eval/epoch_0006.md",
                 "plots/learning_curves.png", "plots/confidence_vs_success.png", "confidence_vs_success.json"):
         assert (full / rel).exists(), rel
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(full / "tb" / "ttrl"))
-    assert "| before | 0 |" in r.stdout and "| after | 6 |" in r.stdout
+    assert "| before | 0 |" in stdout and "| after | 6 |" in stdout
 
     cut = root / "cut"
     p = subprocess.Popen(_cmd(overrides, cut), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -93,26 +128,110 @@ def test_killed_run_resumes_to_the_same_result(setup):
 
     # the same metrics, line by line, and the same final TrainState (params, optimiser, pool, KL, RNG)
     assert _rows(cut) == _rows(full)
-    from envs.env import make_suite
-    from t2vla_jax.ttrl import Trainer
-
-    cfg = load_config("configs/default.yaml", overrides)
-    policy = make_policy(cfg.policy)
-    meta = checkpoint.load_policy_meta(cfg.base_dir)
-    params = checkpoint.load_policy(cfg.base_dir, policy.init(jax.random.PRNGKey(1), _SPEC))
-    tr = Trainer(cfg, make_suite("goal", tasks=cfg.env.tasks)[0], policy, ActionStats.from_json(meta["action_stats"]))
-    like = tr.init_state(params, cfg.seed)
-    a = checkpoint.TrainCheckpoints(str(full / "checkpoints"))
-    b = checkpoint.TrainCheckpoints(str(cut / "checkpoints"))
-    assert a.latest() == b.latest() == EPOCHS
-    (sa, ha), (sb, hb) = a.restore(like), b.restore(like)
+    [(sa, ha), (sb, hb)], params = _final_states(overrides, full, cut)
     assert ha == hb and json.load(open(full / "result.json"))["epochs"] == EPOCHS
     assert int(sa.epoch) == EPOCHS
-    for x, y in zip(jax.tree_util.tree_leaves(sa), jax.tree_util.tree_leaves(sb)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    _assert_same_state(sa, sb)
     # and training did move the policy away from the base
     assert any(not np.array_equal(np.asarray(x), np.asarray(y))
                for x, y in zip(jax.tree_util.tree_leaves(sa.params), jax.tree_util.tree_leaves(params)))
+
+
+def _tree_digest(folder) -> dict:
+    import hashlib
+
+    return {os.path.relpath(os.path.join(d, n), folder): hashlib.sha1(open(os.path.join(d, n), "rb").read()).hexdigest()
+            for d, _, names in os.walk(folder) for n in names}
+
+
+def test_resume_with_every_checkpoint_damaged_stops_naming_the_folder(setup, uninterrupted):
+    """Each kept checkpoint's largest data file cut in half: resume=true stops with exit 2 and a short
+    message naming the checkpoints folder, and no file of the run is changed."""
+    import glob
+    import shutil
+
+    root, overrides, env = setup
+    run_dir = root / "damaged"
+    shutil.copytree(uninterrupted[0], run_dir)
+    kept = _finished_checkpoints(run_dir / "checkpoints")
+    assert len(kept) == 2
+    for e in kept:
+        data = glob.glob(str(run_dir / "checkpoints" / str(e) / "state" / "**" / "d" / "*"), recursive=True)
+        biggest = max(data, key=os.path.getsize)
+        os.truncate(biggest, os.path.getsize(biggest) // 2)
+    before = _tree_digest(run_dir)
+    r = subprocess.run(_cmd(overrides, run_dir, "resume=true"), env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 2, r.stderr[-3000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) <= 3 and str(run_dir / "checkpoints") in r.stderr and "restores" in r.stderr, r.stderr[-3000:]
+    after = _tree_digest(run_dir)
+    assert {k: v for k, v in after.items() if k in before} == before  # new files at most (the attempt's config)
+    assert all(k.startswith("config.attempt") for k in set(after) - set(before)), set(after) - set(before)
+
+
+# The trainer's CLI with every checkpoint write held open for a moment (a sleep before Orbax renames the
+# finished temporary folder into place), so that a kill can be aimed inside a write. The harness slows
+# the save; nothing in the library knows about it.
+_SLOW_SAVES = r"""
+import asyncio, sys
+from orbax.checkpoint._src.path import atomicity
+finalize = atomicity.AtomicRenameTemporaryPath.finalize
+
+async def slow_finalize(self, *a, **k):
+    await asyncio.sleep(0.4)
+    return await finalize(self, *a, **k)
+
+atomicity.AtomicRenameTemporaryPath.finalize = slow_finalize
+from t2vla_jax.train import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _temporary(ck_dir) -> set:
+    """Orbax writes a checkpoint into a temporary folder ("<epoch>.orbax-checkpoint-tmp-...") first."""
+    return {n for n in os.listdir(ck_dir) if "tmp" in n} if os.path.isdir(ck_dir) else set()
+
+
+def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterrupted):
+    """Fault injection: the run is SIGKILLed four times, twice inside a checkpoint write and twice at a
+    random moment after a new checkpoint (compiling, training, evaluating or saving), resumed each time,
+    and ends with the uninterrupted run's metrics, line by line, and its TrainState, bit for bit."""
+    import random
+
+    root, overrides, env = setup
+    full, _ = uninterrupted
+    run_dir, ck_dir = root / "faults", root / "faults" / "checkpoints"
+    rng = random.Random(0)
+    plan = ["in a write", "at random", "in a write", "at random"]
+    kills = []  # (how, finished checkpoints when killed, a temporary folder left behind)
+    for attempt in range(len(plan) + 1):
+        cmd = [sys.executable, "-c", _SLOW_SAVES, *_cmd(overrides, run_dir)[3:]] + (["resume=true"] if attempt else [])
+        p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        if attempt == len(plan):
+            assert p.wait(timeout=900) == 0, p.stderr.read()[-3000:]
+            break
+        how, finished, stale = plan[attempt], _finished_checkpoints(ck_dir), _temporary(ck_dir)
+        deadline = time.time() + 600
+        if how == "in a write":  # a write of this attempt has begun
+            while time.time() < deadline and p.poll() is None and not _temporary(ck_dir) - stale:
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 0.2))  # inside the 0.4 s hold before the rename
+        else:
+            while time.time() < deadline and p.poll() is None and _finished_checkpoints(ck_dir) == finished:
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 1.0))
+        assert p.poll() is None, f"attempt {attempt} ended before its kill ({how}): " + p.stderr.read()[-2000:]
+        p.kill()
+        p.wait()
+        kills.append((how, _finished_checkpoints(ck_dir), bool(_temporary(ck_dir) - stale)))
+        assert not (run_dir / "result.json").exists(), kills
+    # every planned kill landed before the end, and at least one inside a write (its temporary folder stayed)
+    assert len(kills) == len(plan) and all(e < EPOCHS for e in kills[-1][1]), kills
+    assert any(how == "in a write" and left for how, _, left in kills), kills
+    assert _rows(run_dir) == _rows(full)
+    [(sa, ha), (sb, hb)], _ = _final_states(overrides, full, run_dir)
+    assert ha == hb
+    _assert_same_state(sa, sb)
 
 
 def test_non_finite_stops_the_run_cleanly(setup):
