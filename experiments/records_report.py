@@ -2,7 +2,8 @@
 (``ttrl.record_rollouts=true``): one row per epoch with the rollouts' success, the within-group AUROC of
 the confidence and of the advantage for success, the top-1 lift of the elected expert (the most confident
 rollout of its group), the within-group r of the advantage with success (1 under the oracle, 0 for the
-random control: the share of the update that points where the oracle's would), and the fusion weight w.
+random control: the share of the update that points where the oracle's would), the within-group r of the
+local expert's similarity reward with the pool's, and the fusion weight w.
 
     python -m experiments.records_report RUN_DIR [RUN_DIR ...] [--out-json FILE] [--figure FILE]
 
@@ -19,6 +20,11 @@ import sys
 import numpy as np
 
 from t2vla_jax import runlog, signal_stats
+
+
+def _local_vs_pool(r_local, r_global, g) -> float:
+    finite = np.isfinite(r_global)  # -inf while a task's pool is empty
+    return signal_stats.within_group_corr(r_local[finite], r_global[finite], g[finite])
 
 
 def epoch_rows(cols: dict) -> list[dict]:
@@ -38,6 +44,8 @@ def epoch_rows(cols: dict) -> list[dict]:
             "top1_lift_confidence": signal_stats.top1_lift(conf, s, g),
             "r_within_confidence": signal_stats.within_group_r(conf, s, g),
             "r_within_advantage": signal_stats.within_group_r(adv, s, g),
+            # 1 when the pool's reward only repeats the local expert's: then w cannot change the advantage
+            "r_local_global": _local_vs_pool(cols["r_local"][m], cols["r_global"][m], g),
             "w": float(np.mean(cols["w"][m])),
         })
     return rows
@@ -52,13 +60,13 @@ def _fmt(x, pct=False):
 def table(name: str, rows: list[dict]) -> str:
     out = [f"### {name}", "",
            "| epoch | success | groups with both outcomes | AUROC confidence | AUROC advantage | top-1 lift (points) "
-           "| r within, confidence | r within, advantage | w |",
-           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+           "| r within, confidence | r within, advantage | r within, local vs pool reward | w |",
+           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         out.append(f"| {r['epoch']} | {100 * r['success']:.1f}% | {r['mixed_groups']} / {r['groups']} "
                    f"| {_fmt(r['auroc_confidence'])} | {_fmt(r['auroc_advantage'])} "
                    f"| {_fmt(r['top1_lift_confidence'], pct=True)} | {_fmt(r['r_within_confidence'])} "
-                   f"| {_fmt(r['r_within_advantage'])} | {r['w']:.2f} |")
+                   f"| {_fmt(r['r_within_advantage'])} | {_fmt(r['r_local_global'])} | {r['w']:.2f} |")
     return "\n".join(out)
 
 

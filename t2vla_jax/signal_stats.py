@@ -65,18 +65,28 @@ def top1_lift(score, success, group) -> float:
     return float(parts.mean()) if parts.size else float("nan")
 
 
+def _demeaned_r(x, y, members) -> float:
+    """Pearson r of x and y over the given groups, each group's means subtracted; nan if none."""
+    if not members:
+        return float("nan")
+    x = np.concatenate([x[m] - x[m].mean() for m in members])
+    y = np.concatenate([y[m] - y[m].mean() for m in members])
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
 def within_group_r(score, success, group) -> float:
     """Pearson r of score and success once each group's means are subtracted, over the groups with both
     outcomes (the others carry nothing); nan if there are none."""
     score, success = np.asarray(score, float), np.asarray(success, float)
     _, members = _groups(group)
-    mixed = [m for m in members if success[m].min() != success[m].max()]
-    if not mixed:
-        return float("nan")
-    x = np.concatenate([score[m] - score[m].mean() for m in mixed])
-    y = np.concatenate([success[m] - success[m].mean() for m in mixed])
-    den = np.sqrt((x * x).sum() * (y * y).sum())
-    return float((x * y).sum() / den) if den > 0 else float("nan")
+    return _demeaned_r(score, success, [m for m in members if success[m].min() != success[m].max()])
+
+
+def within_group_corr(x, y, group) -> float:
+    """Pearson r of two scores once each group's means are subtracted, over every group (how much of one
+    score's within-group spread the other repeats, e.g. the pool's reward against the local expert's)."""
+    return _demeaned_r(np.asarray(x, float), np.asarray(y, float), list(_groups(group)[1]))
 
 
 def pearson_r(x, y) -> float:

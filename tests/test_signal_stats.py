@@ -79,3 +79,13 @@ def test_within_group_r_ignores_groups_with_one_outcome_and_group_offsets():
     assert ss.within_group_r(score, success, group) == pytest.approx(1.0)
     assert ss.within_group_r(-score, success, group) == pytest.approx(-1.0)
     assert np.isnan(ss.within_group_r(score, np.ones(6, bool), group))
+
+
+def test_within_group_corr_removes_group_offsets_and_sees_the_sign():
+    group = np.array([0, 0, 0, 1, 1, 1])
+    x = np.array([1.0, 2.0, 3.0, 11.0, 12.0, 13.0])
+    y = np.array([5.0, 6.0, 7.0, -4.0, -3.0, -2.0])  # pooled r is negative, within each group +1
+    assert ss.pearson_r(x, y) < 0
+    assert ss.within_group_corr(x, y, group) == pytest.approx(1.0)
+    assert ss.within_group_corr(x, -y, group) == pytest.approx(-1.0)
+    assert np.isnan(ss.within_group_corr(np.ones(6), y, group))
