@@ -18,8 +18,6 @@ def low_xy_distance(ee, obj):
 def load_base(path: str, decode: str | None = None):
     """A policy folder (calibrate or the sft stage) with the env it was evaluated in; ``decode`` overrides
     a discrete base's greedy decoding rule."""
-    import jax
-
     from envs.env import make_suite, observation_spec
     from t2vla_jax import checkpoint
     from t2vla_jax.actions import ActionStats
@@ -33,7 +31,7 @@ def load_base(path: str, decode: str | None = None):
     wrist = meta.get("wrist_camera", False)
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)
     spec = observation_spec(meta["image_size"], wrist)
-    params = checkpoint.load_policy(path, policy.init(jax.random.PRNGKey(0), spec))
+    params = checkpoint.load_policy(path, checkpoint.params_like(policy, spec))
     return meta, policy, env, params, ActionStats.from_json(meta["action_stats"])
 
 

@@ -69,7 +69,7 @@ def main(argv=None):
             check_execute(k, policy.horizon)
         except ValueError as e:
             raise SystemExit(f"--execute: {e}")
-    params = checkpoint.load_policy(args.base, policy.init(jax.random.PRNGKey(0), spec))
+    params = checkpoint.load_policy(args.base, checkpoint.params_like(policy, spec))
     stats = ActionStats.from_json(meta["action_stats"])
     if args.checkpoint:
         params = _checkpoint_params(args.checkpoint, env, policy, stats, params)

@@ -52,8 +52,15 @@ def load_policy_meta(path: str) -> dict:
         return json.load(f)
 
 
+def params_like(policy, spec):
+    """The shapes and dtypes of ``policy.init(key, spec)`` without running it: a restore needs nothing else,
+    and initialising the small policy eagerly takes ~17 s on a 2-core CPU (this, 0.1 s)."""
+    return jax.eval_shape(lambda key: policy.init(key, spec), jax.random.PRNGKey(0))
+
+
 def load_policy(path: str, like):
-    """Parameters saved by ``save_policy``, restored into the structure of ``like`` (e.g. fresh init)."""
+    """Parameters saved by ``save_policy``, restored into the structure of ``like`` (``params_like``, or
+    any parameters of the same structure)."""
     path = os.path.abspath(path)
     return _uncommitted(ocp.StandardCheckpointer().restore(os.path.join(path, "params"), _abstract(like)))
 

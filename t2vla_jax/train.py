@@ -172,14 +172,12 @@ def check_base_matches(cfg, meta: dict):
 
 def load_base(cfg, policy):
     """The base policy's parameters and action statistics from ``cfg.base_dir``, checked against cfg."""
-    import jax
-
     from t2vla_jax import checkpoint
     from t2vla_jax.actions import ActionStats
 
     meta = checkpoint.load_policy_meta(cfg.base_dir)
     check_base_matches(cfg, meta)
-    like = policy.init(jax.random.PRNGKey(0), _obs_spec(cfg))
+    like = checkpoint.params_like(policy, _obs_spec(cfg))
     return checkpoint.load_policy(cfg.base_dir, like), ActionStats.from_json(meta["action_stats"]), meta
 
 
