@@ -94,47 +94,20 @@ def _assert_same_state(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_killed_run_resumes_to_the_same_result(setup, uninterrupted):
+def test_the_uninterrupted_run_leaves_its_folder_and_refuses_a_fresh_run_into_it(setup, uninterrupted):
     root, overrides, env = setup
     full, stdout = uninterrupted
     # the run folder: resolved config, evaluations, TensorBoard events, plots, the before/after table
     for rel in ("config.yaml", "result.json", "eval/epoch_0000.json", "eval/epoch_0006.md",
-                "plots/learning_curves.png", "plots/confidence_vs_success.png", "confidence_vs_success.json"):
+                "plots/learning_curves.png", "plots/confidence_vs_success.png", "confidence_vs_success.json",
+                "checkpoints/fingerprint.json"):
         assert (full / rel).exists(), rel
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(full / "tb" / "ttrl"))
     assert "| before | 0 |" in stdout and "| after | 6 |" in stdout
-
-    cut = root / "cut"
-    p = subprocess.Popen(_cmd(overrides, cut), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 600
-    while time.time() < deadline and p.poll() is None and not _finished_checkpoints(cut / "checkpoints"):
-        time.sleep(0.02)
-    assert p.poll() is None, "the run ended before it could be killed: " + p.stderr.read()[-2000:]
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait()
-    killed_at = _finished_checkpoints(cut / "checkpoints")
-    assert killed_at and max(killed_at) < EPOCHS and not (cut / "result.json").exists()
-
-    first_config = (cut / "config.yaml").read_text()
-    assert (cut / "checkpoints" / "fingerprint.json").exists()  # what the resume is checked against
-    r = subprocess.run(_cmd(overrides, cut, "resume=true"), env=env, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert f"resumed from epoch {max(killed_at)}" in r.stdout
-    # the first attempt's config stays, the resumed one's is beside it
-    assert (cut / "config.yaml").read_text() == first_config and (cut / "config.attempt2.yaml").exists()
-    # and a fresh run into the finished folder is refused before it starts
+    assert json.load(open(full / "result.json"))["epochs"] == EPOCHS
+    # a fresh run into the finished folder is refused before it starts
     r = subprocess.run(_cmd(overrides, full), env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 2 and "overwrite=true" in r.stderr, r.stderr[-3000:]
-
-    # the same metrics, line by line, and the same final TrainState (params, optimiser, pool, KL, RNG)
-    assert _rows(cut) == _rows(full)
-    [(sa, ha), (sb, hb)], params = _final_states(overrides, full, cut)
-    assert ha == hb and json.load(open(full / "result.json"))["epochs"] == EPOCHS
-    assert int(sa.epoch) == EPOCHS
-    _assert_same_state(sa, sb)
-    # and training did move the policy away from the base
-    assert any(not np.array_equal(np.asarray(x), np.asarray(y))
-               for x, y in zip(jax.tree_util.tree_leaves(sa.params), jax.tree_util.tree_leaves(params)))
 
 
 def _tree_digest(folder) -> dict:
@@ -206,10 +179,14 @@ def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterru
     kills = []  # (how, finished checkpoints when killed, a temporary folder left behind)
     for attempt in range(len(plan) + 1):
         cmd = [sys.executable, "-c", _SLOW_SAVES, *_cmd(overrides, run_dir)[3:]] + (["resume=true"] if attempt else [])
-        p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         if attempt == len(plan):
-            assert p.wait(timeout=900) == 0, p.stderr.read()[-3000:]
+            r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+            assert r.returncode == 0, r.stderr[-3000:]
+            assert f"resumed from epoch {max(kills[-1][1])}" in r.stdout
             break
+        p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        if attempt == 0:
+            first_config = None
         how, finished, stale = plan[attempt], _finished_checkpoints(ck_dir), _temporary(ck_dir)
         deadline = time.time() + 600
         if how == "in a write":  # a write of this attempt has begun
@@ -225,13 +202,21 @@ def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterru
         p.wait()
         kills.append((how, _finished_checkpoints(ck_dir), bool(_temporary(ck_dir) - stale)))
         assert not (run_dir / "result.json").exists(), kills
+        first_config = first_config or (run_dir / "config.yaml").read_text()
     # every planned kill landed before the end, and at least one inside a write (its temporary folder stayed)
     assert len(kills) == len(plan) and all(e < EPOCHS for e in kills[-1][1]), kills
     assert any(how == "in a write" and left for how, _, left in kills), kills
+    # the first attempt's config stays; each later attempt's is beside it
+    assert (run_dir / "config.yaml").read_text() == first_config
+    assert all((run_dir / f"config.attempt{i}.yaml").exists() for i in range(2, len(plan) + 2))
+    # the same metrics, line by line, and the same final TrainState (params, optimiser, pool, KL, RNG)
     assert _rows(run_dir) == _rows(full)
-    [(sa, ha), (sb, hb)], _ = _final_states(overrides, full, run_dir)
-    assert ha == hb
+    [(sa, ha), (sb, hb)], params = _final_states(overrides, full, run_dir)
+    assert ha == hb and int(sa.epoch) == EPOCHS
     _assert_same_state(sa, sb)
+    # and training did move the policy away from the base
+    assert any(not np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(sa.params), jax.tree_util.tree_leaves(params)))
 
 
 def test_non_finite_stops_the_run_cleanly(setup):
