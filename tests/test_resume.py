@@ -104,7 +104,10 @@ def test_the_uninterrupted_run_leaves_its_folder_and_refuses_a_fresh_run_into_it
         assert (full / rel).exists(), rel
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(full / "tb" / "ttrl"))
     assert "| before | 0 |" in stdout and "| after | 6 |" in stdout
-    assert json.load(open(full / "result.json"))["epochs"] == EPOCHS
+    def bare(constant):  # NaN / Infinity are not JSON; an undefined statistic is written as null
+        raise AssertionError(f"result.json holds a bare {constant}")
+
+    assert json.loads((full / "result.json").read_text(), parse_constant=bare)["epochs"] == EPOCHS
     # a fresh run into the finished folder is refused before it starts
     r = subprocess.run(_cmd(overrides, full), env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 2 and "overwrite=true" in r.stderr, r.stderr[-3000:]
