@@ -180,6 +180,7 @@ def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterru
     rng = random.Random(0)
     plan = ["in a write", "at random", "in a write", "at random"]
     kills = []  # (how, finished checkpoints when killed, a temporary folder left behind)
+    first_config = None  # the first attempt's config.yaml, read once it exists
     for attempt in range(len(plan) + 1):
         cmd = [sys.executable, "-c", _SLOW_SAVES, *_cmd(overrides, run_dir)[3:]] + (["resume=true"] if attempt else [])
         if attempt == len(plan):
@@ -188,8 +189,6 @@ def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterru
             assert f"resumed from epoch {max(kills[-1][1])}" in r.stdout
             break
         p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        if attempt == 0:
-            first_config = None
         how, finished, stale = plan[attempt], _finished_checkpoints(ck_dir), _temporary(ck_dir)
         deadline = time.time() + 600
         if how == "in a write":  # a write of this attempt has begun
