@@ -119,6 +119,9 @@ class RewardConfig:
     # what DTW compares: "actions" (the policy's normalised actions, the paper's) or "ee" (the end-effector
     # path and the gripper command)
     space: str = "actions"
+    # when the epoch's local experts enter the pool: before_scoring (Algorithm 1) or after_scoring (the
+    # rewards compare with past epochs' experts only; scoring.POOL_INSERTS)
+    pool_insert: str = "before_scoring"
 
 
 @dataclasses.dataclass
@@ -337,7 +340,7 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.policies.discrete import DECODE_RULES
     from t2vla_jax.policies.flow import FLOW_CONFIDENCES, FLOW_EXPERTS
     from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
-    from t2vla_jax.scoring import NORMALIZATIONS, SIMILARITIES
+    from t2vla_jax.scoring import NORMALIZATIONS, POOL_INSERTS, SIMILARITIES
     from t2vla_jax.grpo import LOSS_AGGS
 
     _choice("stage", cfg.stage, STAGES)
@@ -416,6 +419,7 @@ def validate(cfg: Config) -> Config:
     _bool("reward.per_batch_advantage", r.per_batch_advantage)
     _float("reward.random_p", r.random_p, 0, 1)
     _choice("reward.space", r.space, tuple(SIMILARITY_SPACES))
+    _choice("reward.pool_insert", r.pool_insert, POOL_INSERTS)
 
     t = cfg.ttrl
     _int("ttrl.epochs", t.epochs, 0)
@@ -474,6 +478,7 @@ def describe() -> str:
     """Every field with its default, for ``--help``."""
     from t2vla_jax.grpo import LOSS_AGGS
     from t2vla_jax.policies.flow import FLOW_CONFIDENCES
+    from t2vla_jax.scoring import POOL_INSERTS
     from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
 
     lines = []
@@ -493,7 +498,8 @@ def describe() -> str:
         "env.states": STATE_SETS, "ttrl.token_mask": TOKEN_MASKS,
         "ttrl.confidence_temperature": CONFIDENCE_TEMPERATURES, "ttrl.horizon": HORIZONS,
         "ttrl.confidence_policy": CONFIDENCE_POLICIES,
-        "reward.space": tuple(SIMILARITY_SPACES), "policy.flow_confidence": FLOW_CONFIDENCES,
+        "reward.space": tuple(SIMILARITY_SPACES), "reward.pool_insert": POOL_INSERTS,
+        "policy.flow_confidence": FLOW_CONFIDENCES,
     }
     lines.append("\nallowed values: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in allowed.items()))
     lines.append("reward.mode, reward.fusion, reward.similarity, env.suite: see README (validated on load)")

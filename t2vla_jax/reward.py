@@ -47,7 +47,8 @@ def fusion_weight(
     Args:
       strategy: one of ``FUSION_STRATEGIES`` (static, chosen at trace time).
       c_local: (...) confidence of the current local expert c*_local,l.
-      pool_conf, pool_valid: (..., K) the task's pool *after* inserting the current local expert.
+      pool_conf, pool_valid: (..., K) the task's pool the rewards compare with (in Algorithm 1's order,
+        after inserting the current local expert).
     Formulas (c = c_local; pool statistics over valid entries):
       minmax:      clip((c - c_min) / (c_max - c_min + eps), 0, 1)            (Eq. 11, the paper's)
       static:      0.5

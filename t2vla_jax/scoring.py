@@ -26,6 +26,11 @@ Array = jax.Array
 
 SIMILARITIES = ("dtw", "euclidean")
 NORMALIZATIONS = ("per_task", "fixed")
+# When the epoch's local experts enter the pool: "before_scoring", as Algorithm 1 orders it (so each rollout's
+# closest pool entry is mostly that same expert, and the pool's reward repeats the local one), or
+# "after_scoring": the rollouts are compared with the pool of *past* epochs' experts, and the fusion weight
+# ranks the local expert against them; an empty pool then gives w = 1 (local expert only).
+POOL_INSERTS = ("before_scoring", "after_scoring")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +47,7 @@ class ScoringConfig:
     fusion_eps: float = 1e-6
     dtw_unroll: int | str = "auto"  # lax.scan unroll of the wavefront (dtw.resolve_unroll)
     dtw_batch_size: int | str | None = "auto"  # pairs per sequential chunk (dtw.batched)
+    pool_insert: str = "before_scoring"  # one of POOL_INSERTS
 
     def __post_init__(self):
         for field, value, allowed in (
@@ -50,6 +56,7 @@ class ScoringConfig:
             ("similarity", self.similarity, SIMILARITIES),
             ("normalization", self.normalization, NORMALIZATIONS),
             ("kl_reduce", self.kl_reduce, KL_REDUCTIONS),
+            ("pool_insert", self.pool_insert, POOL_INSERTS),
         ):
             if value not in allowed:
                 raise ValueError(f"scoring.{field} must be one of {list(allowed)}, got {value!r}")
@@ -125,30 +132,34 @@ def score_rollouts(
     idx, present = elect_local_experts(task_ids, confidence, valid, n_tasks)
     c_local = confidence[idx]
     new_pool = pool.insert(present, actions[idx], lengths[idx], c_local, epoch)
+    # the pool the rewards compare with
+    ref_pool = new_pool if cfg.pool_insert == "before_scoring" else pool
 
     # Phase 3: similarities to the local expert and every pool entry of the rollout's task (Eqs. 8-9),
     # on actions min-max scaled per dimension.
     if cfg.normalization == "per_task":
-        lo, hi = _task_bounds(actions, lengths, task_ids, valid, new_pool, n_tasks)
+        lo, hi = _task_bounds(actions, lengths, task_ids, valid, ref_pool, n_tasks)
         norm = jax.vmap(lambda x, l, a, b: minmax_normalize(x[None], l[None], (a, b))[0])(
             actions, lengths, lo[task_ids], hi[task_ids])
         pool_norm = jax.vmap(lambda x, l, a, b: minmax_normalize(x, l, (a, b)))(
-            new_pool.actions, new_pool.length, lo, hi)
+            ref_pool.actions, ref_pool.length, lo, hi)
     else:  # actions are already normalised to [-1, 1] by dataset statistics
         fixed = (-jnp.ones((a_dim,)), jnp.ones((a_dim,)))
         norm = minmax_normalize(actions, lengths, fixed)
-        pool_norm = jax.vmap(lambda x, l: minmax_normalize(x, l, fixed))(new_pool.actions, new_pool.length)
+        pool_norm = jax.vmap(lambda x, l: minmax_normalize(x, l, fixed))(ref_pool.actions, ref_pool.length)
     refs = jnp.concatenate([norm[idx][:, None], pool_norm], axis=1)[task_ids]  # (N, 1 + K, T, A)
-    ref_len = jnp.concatenate([lengths[idx][:, None], new_pool.length], axis=1)[task_ids]
+    ref_len = jnp.concatenate([lengths[idx][:, None], ref_pool.length], axis=1)[task_ids]
     sims = pairwise_similarity(norm, lengths, refs, ref_len, metric=cfg.similarity, unroll=cfg.dtw_unroll,
                                batch_size=cfg.dtw_batch_size)
     sim_local, sim_pool = sims[:, 0], sims[:, 1:]
 
-    # Eq. 11 (or an Appendix D alternative), with the pool after inserting the local expert.
+    # Eq. 11 (or an Appendix D alternative), with the pool the rewards compare with.
     w_task = jax.vmap(lambda c, pc, pv: fusion_weight(cfg.fusion, c, pc, pv, eps=cfg.fusion_eps))(
-        c_local, new_pool.conf, new_pool.valid)
+        c_local, ref_pool.conf, ref_pool.valid)
+    if cfg.pool_insert == "after_scoring":  # no past expert yet: the local expert alone
+        w_task = jnp.where(jnp.any(ref_pool.valid, axis=-1), w_task, 1.0)
     w = w_task[task_ids]
-    pool_valid = new_pool.valid[task_ids]
+    pool_valid = ref_pool.valid[task_ids]
     r_sim = hybrid_reward(sim_local, sim_pool, pool_valid, w, mode=cfg.mode, confidence=confidence,
                           env_success=env_success, random_reward=random_reward)
     # Eq. 12.

@@ -77,6 +77,34 @@ def test_pool_grows_and_weights_move_over_epochs(scorer):
     assert np.ptp(np.stack(ws)) > 0  # the weight reacts to the local expert's rank in the pool
 
 
+def test_pool_insert_after_scoring_compares_with_past_experts_only(scorer):
+    kl = jnp.zeros((N_TASKS * GROUP, T))
+    after = ScoringConfig(pool_insert="after_scoring")
+    empty = ExpertPool.empty(N_TASKS, K, T, A)
+    batch0, batch1 = _batch(0), _batch(1)
+    # epoch 0, empty pool: the local expert alone (w = 1), and the same pool comes out as in Algorithm 1's order
+    pool_a, s0 = scorer(after, empty, *batch0, kl, 0.0, 0)
+    pool_b, _ = scorer(ScoringConfig(), empty, *batch0, kl, 0.0, 0)
+    np.testing.assert_allclose(s0.fusion_w, 1.0)
+    np.testing.assert_allclose(s0.reward, s0.sim_local, rtol=1e-6)
+    for field in ("actions", "length", "conf", "valid"):
+        np.testing.assert_array_equal(getattr(pool_a, field), getattr(pool_b, field))
+    # epoch 1: before scoring, each local expert finds itself in the pool (similarity 1); after scoring, the
+    # pool holds only epoch 0's experts, which differ from it
+    _, s_before = scorer(ScoringConfig(), pool_a, *batch1, kl, 0.0, 1)
+    pool_after, s_after = scorer(after, pool_a, *batch1, kl, 0.0, 1)
+    for lt in range(N_TASKS):
+        star = int(s_after.expert_index[lt])
+        assert float(s_before.sim_pool[star].max()) == pytest.approx(1.0)
+        assert float(s_after.sim_pool[star][np.asarray(pool_a.valid[lt])].max()) < 0.99
+        # w ranks the local expert against the one past expert: 1 above it, 0 below it
+        c_past = float(pool_a.conf[lt][np.asarray(pool_a.valid[lt])][0])
+        assert float(s_after.fusion_w[lt]) == (1.0 if float(batch1[2][star]) > c_past else 0.0)
+    assert int(np.asarray(pool_after.valid).sum()) == 2 * N_TASKS
+    with pytest.raises(ValueError, match=r"scoring.pool_insert must be one of \['before_scoring'"):
+        ScoringConfig(pool_insert="never")
+
+
 @pytest.mark.parametrize("mode", ["local_only", "global_only", "raw_confidence"])
 def test_other_self_reward_modes(scorer, mode):
     actions, lengths, conf, task = _batch()

@@ -147,7 +147,8 @@ class DiscretePolicy:
         return jnp.asarray([i % self.action_dim == self.gripper_dim for i in self._scored_index()])
 
     def init(self, rng, obs_spec):
-        return self._net.init(rng, dummy_obs(obs_spec))
+        # one jit: run eagerly, every initializer of a distinct shape compiles on its own (~10 s on CPU)
+        return jax.jit(self._net.init)(rng, dummy_obs(obs_spec))
 
     def logits(self, params, obs):
         return self._net.apply(params, obs)[0]

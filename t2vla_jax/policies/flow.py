@@ -174,7 +174,8 @@ class FlowPolicy:
 
     def init(self, rng, obs_spec):
         obs = dummy_obs(obs_spec)
-        return self._net.init(rng, obs, jnp.zeros((1, self.horizon, self.action_dim)), jnp.ones((1,)))
+        # one jit: run eagerly, every initializer of a distinct shape compiles on its own (~10 s on CPU)
+        return jax.jit(self._net.init)(rng, obs, jnp.zeros((1, self.horizon, self.action_dim)), jnp.ones((1,)))
 
     def _times(self):
         return 1.0 - jnp.arange(self.denoise_steps + 1) / self.denoise_steps  # t_0 = 1 ... t_K = 0
