@@ -13,6 +13,7 @@ import logging
 import os
 import shutil
 import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -116,8 +117,8 @@ def _mute_abandoned_reads() -> None:
     """A failed restore leaves Orbax's other reads pending. Each reports its own copy of the error (a
     screenful of TensorStore spec) when it is collected, as late as interpreter exit: as an unraisable
     exception of its coroutine, as "Event loop is closed" from its TensorStore callback (through the
-    unraisable hook or sys.excepthook), or as asyncio's "Task exception was never retrieved". Drop those
-    reports (and pass every other one on)."""
+    unraisable hook or sys.excepthook), as asyncio's "Task exception was never retrieved", or, for a read
+    never started, as "coroutine ... was never awaited". Drop those reports (and pass every other one on)."""
     previous = sys.unraisablehook
     if not getattr(previous, "_orbax_reads_muted", False):
         def hook(unraisable):
@@ -136,6 +137,17 @@ def _mute_abandoned_reads() -> None:
         except_hook._orbax_reads_muted = True
         sys.excepthook = except_hook
     logging.getLogger("asyncio").addFilter(_not_an_orbax_task)  # added once: a filter list holds no duplicates
+    # a read never started warns "coroutine ... was never awaited" when collected; CPython reports that
+    # through this function of the warnings module (a hook since 3.8), given the coroutine itself
+    previous_warn = getattr(warnings, "_warn_unawaited_coroutine", None)
+    if previous_warn is not None and not getattr(previous_warn, "_orbax_reads_muted", False):
+        def warn_unawaited(coro):
+            code = getattr(coro, "cr_code", None)
+            if code is None or f"{os.sep}orbax{os.sep}" not in code.co_filename:
+                previous_warn(coro)
+
+        warn_unawaited._orbax_reads_muted = True
+        warnings._warn_unawaited_coroutine = warn_unawaited
 
 
 class TrainCheckpoints:
