@@ -77,6 +77,11 @@ class ManipulationEnv(Env):
         self._cam_pos = jnp.asarray(cam["pos"], jnp.float32)
         self._wrist_dirs = jnp.asarray(camera.pinhole_rays(*WRIST_CAMERA, image_size, image_size))
         self._rgba = jnp.asarray(self.mj_model.geom_rgba)
+        # The physics and the camera as jitted functions of this env: a program that contains them (demos,
+        # evaluation, the TTRL epoch) reuses their traced jaxpr instead of tracing MJX's Python again
+        # (several seconds each on CPU; XLA still compiles each program whole).
+        self._physics = jax.jit(self._physics_substeps)
+        self._observe = jax.jit(self._observe_now)
 
     # ----------------------------------------------------------------------------------------------
     def _setup_indices(self):
@@ -196,7 +201,7 @@ class ManipulationEnv(Env):
         action = self.clip_action(action)
         data = state.pipeline_state
         data = data.replace(ctrl=self._control(data, action))
-        data = jax.lax.fori_loop(0, scene.SUBSTEPS, lambda _, d: mjx.step(self._sys, d), data)
+        data = self._physics(data)
         task_id = state.info["task_id"]
         success = self.success(data, task_id)
         step = state.info["step"] + 1
@@ -205,6 +210,9 @@ class ManipulationEnv(Env):
         done = (step >= state.info["horizon"]).astype(jnp.float32)
         return state.replace(pipeline_state=data, obs=obs, reward=jnp.float32(0.0), done=done,
                              metrics={**state.metrics, "success": success.astype(jnp.float32)}, info=info)
+
+    def _physics_substeps(self, data: mjx.Data) -> mjx.Data:
+        return jax.lax.fori_loop(0, scene.SUBSTEPS, lambda _, d: mjx.step(self._sys, d), data)
 
     # ----------------------------------------------------------------------------------------------
     def ee_pose(self, data: mjx.Data):
@@ -234,6 +242,9 @@ class ManipulationEnv(Env):
         return camera.render(self._sys, data, origin, dirs, self._rgba, size, size, **extra)
 
     def observe(self, data: mjx.Data, task_id: jax.Array) -> dict:
+        return self._observe(data, task_id)
+
+    def _observe_now(self, data: mjx.Data, task_id: jax.Array) -> dict:
         obs = {"proprio": self.proprio(data), "instruction": self._instructions[task_id]}
         if self.camera_enabled:
             obs["image"] = self.render(data)

@@ -299,7 +299,9 @@ def _table_line(tag, s):
 
 
 # -------------------------------------------------------------------------------------------------
-def run_ttrl(cfg):
+def run_ttrl(cfg, prepared=None):
+    """The TTRL stage; ``prepared`` (``precompile.start``) holds its programs compiled ahead, used when the
+    base's action statistics are the ones they were built with."""
     import jax
     import numpy as np
 
@@ -312,10 +314,19 @@ def run_ttrl(cfg):
     if cfg.ttrl.horizon == "first_success" and cfg.reward.mode != "env_success":
         _say("[ttrl] WARNING: ttrl.horizon=first_success cuts every rollout at the env's first success: the "
              "self-reward then reads success (a leak, for measuring the paper-literal setup only)")
-    policy = make_policy(cfg.policy)
+    policy = prepared.policy if prepared is not None else make_policy(cfg.policy)
     params, stats, _ = load_base(cfg, policy)
-    mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
-    trainer = ttrl.Trainer(cfg, env, policy, stats, mesh=mesh)
+    if prepared is not None and not prepared.matches(stats):
+        prepared = None
+    if prepared is not None:
+        trainer, evaluator, sampler = prepared.trainer, prepared.evaluator, prepared.sampler
+        _CALLED.add(evaluator)  # compiled ahead: its first call does not compile
+    else:
+        mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
+        trainer = ttrl.Trainer(cfg, env, policy, stats, mesh=mesh)
+        evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
+                                            n_videos=cfg.eval.videos, states=cfg.env.states)
+        sampler = _sampler(cfg, env, policy, stats)
     state = trainer.init_state(params, cfg.seed)
     ckpts = TrainCheckpoints(rundir.checkpoints_dir(cfg), keep=cfg.ttrl.keep_checkpoints, warn=_say)
     host = {"evals": []}
@@ -333,9 +344,6 @@ def run_ttrl(cfg):
                      keep_until=(start + 1 if start else 0) if cfg.resume else None)
     plot_dir = os.path.join(cfg.run_dir, "plots")
     os.makedirs(plot_dir, exist_ok=True)
-    evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                        n_videos=cfg.eval.videos, states=cfg.env.states)
-    sampler = _sampler(cfg, env, policy, stats)
     epochs = cfg.ttrl.epochs
     every = cfg.eval.every
 
@@ -355,12 +363,18 @@ def run_ttrl(cfg):
             _say(_table_line(f"epoch {epoch}", s))
         return s
 
+    if prepared is not None:
+        prepared.wait_evaluators()
     if start == 0:
         before = do_eval(0, state)
         _say(_table_line("before (epoch 0)", before))
-    if start < epochs:  # the first call of the jitted epoch compiles it before it runs
+    if start < epochs and prepared is not None:
+        _say(f"[ttrl] epochs {start + 1}-{epochs} (the epoch compiled while SFT trained) ...")
+    elif start < epochs:  # the first call of the jitted epoch compiles it before it runs
         _say(f"[ttrl] compiling the epoch (first call, ~1 min on CPU, less from the compilation cache), then "
              f"epochs {start + 1}-{epochs} ...")
+    if prepared is not None:
+        prepared.wait_epoch()
     bar = _progress(cfg, epochs, f"ttrl {cfg.reward.mode}")
     bar.update(start)
     scatter = {"confidence": [], "success": []}
@@ -502,15 +516,27 @@ def run(cfg):
     elif cfg.stage == "ttrl":
         run_ttrl(cfg)
     else:
+        prepared = None
         if cfg.resume and rundir.sft_exists(cfg):  # checked against the config by rundir.check
             _say(f"[demos] resume=true: skipped, the SFT policy made from them is kept in {cfg.sft_dir}")
             _say(f"[sft] resume=true: skipped, keeping the SFT policy in {cfg.sft_dir}")
         else:
             env = _env(cfg)
             data = run_demos(cfg, env)
+            prepared = _precompile(cfg, env, data)
             run_sft(cfg, data)
-        run_ttrl(cfg)
+        run_ttrl(cfg, prepared)
     _say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
+
+
+def _precompile(cfg, env, data):
+    """The TTRL stage's programs, compiling on the idle core while SFT trains (``precompile``)."""
+    from t2vla_jax import demos, precompile
+
+    prepared = precompile.start(cfg, env, demos.action_stats(data), _obs_spec(cfg))
+    if prepared is not None:
+        _say("[ttrl] compiling the evaluation and the epoch in the background while SFT trains")
+    return prepared
 
 
 def _main_process() -> bool:

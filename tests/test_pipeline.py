@@ -13,7 +13,7 @@ import pytest
 
 import t2vla_jax  # noqa: F401
 from envs.env import make_suite
-from t2vla_jax import checkpoint, demos, evaluate, sft, ttrl
+from t2vla_jax import checkpoint, demos, evaluate, precompile, sft, ttrl
 from t2vla_jax.config import load_config
 from t2vla_jax.policies import make_policy
 
@@ -234,10 +234,42 @@ def base(data):
     return cfg, policy, params, demos.action_stats(data)
 
 
-def test_evaluator(env, base):
+@pytest.fixture(scope="module")
+def prepared(env, base):
+    """The evaluator and the trainer as the pipeline builds them (``precompile.start``: compiled in a thread
+    from abstract arguments), and the XLA compilations their first real calls caused."""
     cfg, policy, params, stats = base
-    run = evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS)
-    success, first, qpos = run(params)
+    prep = precompile.start(cfg, env, stats, _obs_spec())
+    prep.wait_evaluators()
+    prep.wait_epoch()
+    state = prep.trainer.init_state(params, 0)
+    compiles = []
+
+    def on_event(name, secs, **kw):  # a lowering or a compilation (from a persistent cache or not)
+        if name in ("/jax/core/compile/jaxpr_to_mlir_module_duration", "/jax/core/compile/backend_compile_duration"):
+            compiles.append(name)
+
+    jax.monitoring.register_event_duration_secs_listener(on_event)
+    try:
+        first_eval = prep.evaluator(params)
+        first_epoch = prep.trainer.epoch(state, 0)
+        jax.block_until_ready((first_eval, first_epoch))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(on_event)
+    return prep, state, compiles, first_eval
+
+
+def test_precompiled_evaluator_and_epoch_run_without_compiling(prepared, base):
+    prep, _, compiles, _ = prepared
+    assert compiles == []  # a mismatch of any argument's type, weak type or sharding would recompile here
+    assert prep.matches(base[3])
+    other = type(base[3])(low=base[3].low - 1.0, high=base[3].high, varies=base[3].varies)
+    assert not prep.matches(other)  # another base's statistics: the stage builds its own programs
+
+
+def test_evaluator(env, base, prepared):
+    cfg, policy, params, stats = base
+    success, first, qpos = prepared[3]  # make_evaluator's program, as precompile.start builds it
     assert success.shape == (4,) and success.dtype == jnp.bool_ and qpos is None
     assert np.all(np.asarray(first) <= STEPS)
     s = evaluate.summarize(np.asarray(success), TASKS, 2, "goal")
@@ -258,10 +290,8 @@ def test_sampling_evaluator_temperature_and_key_are_live(env, base):
 
 
 @pytest.fixture(scope="module")
-def self_trainer(env, base):
-    cfg, policy, params, stats = base
-    tr = ttrl.Trainer(cfg, env, policy, stats)
-    return tr, tr.init_state(params, 0)
+def self_trainer(prepared):
+    return prepared[0].trainer, prepared[1]
 
 
 def _leaves_equal(a, b):

@@ -172,7 +172,7 @@ def _sft(run_dir, **sft):
 
 
 def _stub_stages(monkeypatch, calls):
-    for name in ("run_demos", "run_sft", "run_ttrl", "_env"):
+    for name in ("run_demos", "run_sft", "run_ttrl", "_env", "_precompile"):
         monkeypatch.setattr(train, name, lambda *a, name=name, **k: calls.append(name))
 
 
@@ -188,10 +188,10 @@ def test_pipeline_resume_keeps_the_sft_policy(tmp_path, monkeypatch, capsys):
     # without resume, or without an SFT policy, the pipeline makes them
     calls.clear()
     train.run(load_config(None, [f"run_dir={run_dir}", "progress=false"]))
-    assert calls == ["_env", "run_demos", "run_sft", "run_ttrl"]
+    assert calls == ["_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
     calls.clear()
     train.run(load_config(None, [f"run_dir={tmp_path / 'other'}", "resume=true", "progress=false"]))
-    assert calls == ["_env", "run_demos", "run_sft", "run_ttrl"]
+    assert calls == ["_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
 
 
 def test_pipeline_resume_refuses_an_sft_policy_made_otherwise(tmp_path, monkeypatch):
