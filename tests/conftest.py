@@ -2,9 +2,39 @@
 test touches JAX (see t2vla_jax/_platform.py); pytest-timeout (pyproject) turns a hang into a failure."""
 
 import os
+import shutil
+import tempfile
 
 import t2vla_jax  # noqa: F401  (must precede any JAX use)
 from hypothesis import HealthCheck, settings
+
+# One persistent compilation cache per test session, shared by the xdist workers and new per session (so a
+# test never meets a program compiled by other code): modules that build the same programs on the same tiny
+# shapes (test_pipeline and test_pipeline_variants share their fixtures' demos, SFT, evaluator and epoch)
+# compile each once. The controller makes it and removes it; workers inherit its path. T2VLA_TEST_CACHE=0
+# turns it off. train.main's own cache setting honours JAX_COMPILATION_CACHE_DIR, so it stays here.
+_CACHE_VAR = "T2VLA_TEST_SESSION_CACHE_DIR"
+
+
+def pytest_configure(config):
+    if os.environ.get("T2VLA_TEST_CACHE") == "0":
+        return
+    if not hasattr(config, "workerinput") and _CACHE_VAR not in os.environ:
+        os.environ[_CACHE_VAR] = tempfile.mkdtemp(prefix="t2vla_jax_test_xla_cache_")
+        config._t2vla_cache_owner = True
+    path = os.environ.get(_CACHE_VAR)
+    if path:
+        import jax
+
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def pytest_unconfigure(config):
+    if getattr(config, "_t2vla_cache_owner", False):
+        shutil.rmtree(os.environ.pop(_CACHE_VAR), ignore_errors=True)
+
 
 settings.register_profile(
     "ci", max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
