@@ -98,13 +98,10 @@ def markdown(arms: dict) -> str:
 
 
 def figure(arms: dict, suite: str, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from t2vla_jax.plots import subplots
 
     panels = [("greedy", "greedy success (%)"), ("sampled", "sampled success (%)")] + [(k, k) for k in CURVES]
-    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
+    fig, axes = subplots(2, 4, figsize=(17, 7.5))
     axes = axes.ravel()
     for i, (name, a) in enumerate(sorted((n, a) for n, a in arms.items() if a["suite"] == suite)):
         colour = f"C{i}"
@@ -128,7 +125,6 @@ def figure(arms: dict, suite: str, path: str) -> None:
     fig.suptitle(f"test-time RL arms on {suite} (each line one seed; bars: Wilson 95% CI)")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
-    plt.close(fig)
 
 
 def main(argv=None) -> int:

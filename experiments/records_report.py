@@ -71,14 +71,11 @@ def table(name: str, rows: list[dict]) -> str:
 
 
 def figure(runs: dict, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from t2vla_jax.plots import subplots
 
     keys = (("success", "rollout success"), ("auroc_confidence", "within-group AUROC, confidence"),
             ("r_within_advantage", "within-group r, advantage vs success"), ("w", "fusion weight w"))
-    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
+    fig, axes = subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
     for name, rows in runs.items():
         ep = [r["epoch"] for r in rows]
         for ax, (k, _) in zip(axes, keys):
@@ -91,7 +88,6 @@ def figure(runs: dict, path: str) -> None:
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def main(argv=None) -> int:

@@ -160,14 +160,11 @@ def report(cols: dict, n_boot: int = 1000, seed: int = 0) -> dict:
 
 def figure(results: dict, path: str, title: str) -> None:
     """AUROC and top-1 lift with their CIs per variant (one row per temperature), go/no-go lines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from t2vla_jax.plots import subplots
 
     temps = list(results)
     names = list(results[temps[0]])
-    fig, axes = plt.subplots(len(temps), 2, figsize=(14, 0.28 * len(names) + 1.5), squeeze=False)
+    fig, axes = subplots(len(temps), 2, figsize=(14, 0.28 * len(names) + 1.5), squeeze=False)
     for row, temp in enumerate(temps):
         rep = results[temp]
         y = np.arange(len(names))
@@ -187,7 +184,6 @@ def figure(results: dict, path: str, title: str) -> None:
     fig.suptitle(title + "  (red: reads success, not a candidate; green: go/no-go line)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def best_variant(rep: dict, prefix: str) -> str | None:

@@ -1,14 +1,20 @@
-"""Figures of a run (matplotlib, Agg): learning curves, the confidence-vs-success scatter (paper Fig. 3),
-trajectory projections with the elected expert (Appendix I), the SFT loss curve, and several runs' curves
-side by side (``compare_runs``: T²VLA beside the oracle)."""
+"""Figures of a run: learning curves, the confidence-vs-success scatter (paper Fig. 3), trajectory
+projections with the elected expert (Appendix I), the SFT loss curve, and several runs' curves side by side
+(``compare_runs``: T²VLA beside the oracle).
+
+Figures are ``matplotlib.figure.Figure`` objects written straight to files: pyplot and its backend are
+never touched, so importing this module leaves a notebook's inline plots (or any chosen backend) alone."""
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def subplots(nrows: int = 1, ncols: int = 1, *, figsize=None, **kwargs):
+    """``(fig, axes)`` like ``pyplot.subplots``, for a figure that is only saved (``fig.savefig``)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
 
 
 def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
@@ -19,7 +25,7 @@ def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
               ("confidence", "confidence c"), ("kl", "KL to SFT (per token)"), ("entropy", "entropy (per token)"),
               ("clip_frac", "clip fraction"), ("active_groups", "groups with a reward spread"),
               ("w", "fusion weight w"), ("length", "effective horizon (steps)"), ("grad_norm", "gradient norm")]
-    fig, axes = plt.subplots(3, 5, figsize=(20, 9.5))
+    fig, axes = subplots(3, 5, figsize=(20, 9.5))
     axes = axes.ravel()
     ax = axes[0]
     for key, ci, label, colour in (("success", "ci95", "greedy", "C3"), ("sampled", "sampled_ci95", "sampled", "C0")):
@@ -36,18 +42,18 @@ def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
     ax.set_xlabel("epoch")
     for ax, (key, title) in zip(axes[1:], panels):
         if rows and key in rows[0]:
-            ax.plot(ep, [r[key] for r in rows], lw=1.2)
+            ax.plot(ep, [r[key] for r in rows], ".-", lw=1.2)  # markers: a one-epoch run still shows its point
         ax.set_title(title)
         ax.set_xlabel("epoch")
     ax = axes[len(panels) + 1]
     if rows:
-        ax.plot(ep, [r["kl_coef"] for r in rows])
+        ax.plot(ep, [r["kl_coef"] for r in rows], ".-")
     ax.set_title("KL coefficient beta")
     ax = axes[len(panels) + 2]
     for key, label in (("conf_success_r", "pooled"), ("conf_success_r_within", "within group"),
                        ("advantage_success_r_within", "advantage, within group")):
         if rows and key in rows[0]:
-            ax.plot(ep, [r[key] for r in rows], lw=1.2, label=label)
+            ax.plot(ep, [r[key] for r in rows], ".-", lw=1.2, label=label)
             ax.legend(fontsize=8)
     ax.axhline(0, color="gray", lw=0.6)
     ax.set_title("r(confidence or advantage, success) (monitoring)")
@@ -55,7 +61,6 @@ def learning_curves(rows: list[dict], evals: list[dict], path: str) -> str:
         ax.axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 
@@ -70,7 +75,7 @@ def confidence_scatter(conf, success, path: str, title: str = "") -> float:
     """Confidence vs success (jittered) with the success rate per confidence decile; returns r."""
     conf, success = np.asarray(conf, float), np.asarray(success, bool)
     r = pearson_r(conf, success)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = subplots(figsize=(6, 4))
     jitter = np.random.default_rng(0).uniform(-0.06, 0.06, conf.shape)
     ax.scatter(conf, success + jitter, s=6, alpha=0.35, c=np.where(success, "C2", "C3"))
     if conf.size >= 10:
@@ -85,7 +90,6 @@ def confidence_scatter(conf, success, path: str, title: str = "") -> float:
     ax.set_title(f"{title} r = {r:.2f} (n = {conf.size})")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return r
 
 
@@ -95,7 +99,7 @@ def trajectory_projection(actions, lengths, task_ids, success, expert_index, exp
     time (Appendix I style); the elected local expert is drawn thick, successes green, failures red."""
     actions, lengths, task_ids = np.asarray(actions), np.asarray(lengths), np.asarray(task_ids)
     tasks = [t for t in np.unique(task_ids) if expert_present[t]][:max_tasks]
-    fig, axes = plt.subplots(1, max(len(tasks), 1), figsize=(4.5 * max(len(tasks), 1), 3.4), squeeze=False)
+    fig, axes = subplots(1, max(len(tasks), 1), figsize=(4.5 * max(len(tasks), 1), 3.4), squeeze=False)
     for ax, t in zip(axes[0], tasks):
         members = np.flatnonzero(task_ids == t)
         pts = np.concatenate([actions[i, :lengths[i]] for i in members])
@@ -113,13 +117,12 @@ def trajectory_projection(actions, lengths, task_ids, success, expert_index, exp
         ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 
 def loss_curve(losses, path: str, title: str = "SFT loss") -> str:
     losses = np.asarray(losses)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = subplots(figsize=(6, 3.5))
     ax.plot(losses, lw=0.5, alpha=0.4)
     if losses.size >= 20:
         k = max(losses.size // 50, 1)
@@ -130,7 +133,6 @@ def loss_curve(losses, path: str, title: str = "SFT loss") -> str:
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 
@@ -140,7 +142,7 @@ def compare_runs(runs: dict[str, tuple[list[dict], list[dict]]], path: str, wind
     (thin) and as a ``window``-epoch running mean (thick)."""
     panels = [("train_success", "train-rollout success (T = sampling)"), ("reward", "proxy reward"),
               ("confidence", "confidence c"), ("kl", "KL to SFT (per token)")]
-    fig, axes = plt.subplots(1, 1 + len(panels), figsize=(4 * (1 + len(panels)), 3.6))
+    fig, axes = subplots(1, 1 + len(panels), figsize=(4 * (1 + len(panels)), 3.6))
     for i, (label, (rows, evals)) in enumerate(runs.items()):
         colour = f"C{i}"
         ax = axes[0]
@@ -167,5 +169,4 @@ def compare_runs(runs: dict[str, tuple[list[dict], list[dict]]], path: str, wind
         ax.set_xlabel("epoch")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path

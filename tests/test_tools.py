@@ -458,3 +458,15 @@ def test_calibrate_progress_lines_divide_the_evaluation_interval():
     """Progress every at most 500 SFT steps, always a divisor of --eval-every (the evaluations stay where
     they were); an interval with no divisor of 50 or more keeps one line per evaluation."""
     assert [progress_every(e) for e in (2000, 3000, 1000, 400, 20, 2003, 700)] == [500, 500, 500, 400, 20, 2003, 350]
+
+
+def test_plots_leave_the_matplotlib_backend_alone(tmp_path):
+    """A notebook's inline backend (here: svg) survives importing the figures module and writing a figure."""
+    code = ("import matplotlib; matplotlib.use('svg'); from t2vla_jax import plots; "
+            f"plots.loss_curve([3.0, 2.0, 1.5], {str(tmp_path / 'loss.png')!r}, 'loss'); "
+            "print(matplotlib.get_backend())")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                         env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().splitlines()[-1] == "svg"
+    assert (tmp_path / "loss.png").read_bytes()[:4] == b"\x89PNG"
