@@ -19,6 +19,7 @@ env, so nothing a policy sees depends on it; evaluation applies LIBERO's first-s
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +72,10 @@ class ManipulationEnv(Env):
         self.tasks: TaskArrays = compile_tasks(self.suite)
         self._task_arrays = jax.tree_util.tree_map(jnp.asarray, vars(self.tasks))
         self._instructions = jnp.asarray(np.stack([tokenizer.encode(t.instruction) for t in self.suite.tasks]))
+        unknown = sorted({w for t in self.suite.tasks for w in tokenizer.unknown_words(t.instruction)})
+        if unknown:
+            warnings.warn(f"suite {self.suite.name!r}: instruction words {unknown} are not in the tokenizer's "
+                          f"vocabulary ({tokenizer.VOCABULARY_FILE}) and read as <unk>", stacklevel=2)
         self._setup_indices()
         cam = self.suite.camera
         self._dirs = jnp.asarray(camera.pinhole_rays(cam["pos"], cam["target"], cam["fov"], image_size, image_size))
@@ -282,10 +287,9 @@ def _cached_env(name: str, image_size: int, camera_enabled: bool, wrist_camera: 
 def make_suite(name: str, *, image_size: int = 32, camera_enabled: bool = True, wrist_camera: bool = False,
                tasks: list[str] | None = None) -> tuple[ManipulationEnv, TaskArrays]:
     """The environment of suite ``name`` and its compiled task table. Unknown names raise with the list."""
-    from envs.tasks import SUITES
+    from envs.tasks import suite_file
 
-    if name not in SUITES:
-        raise ValueError(f"unknown suite {name!r}; valid suites are {list(SUITES)}")
+    suite_file(name)  # an unknown name or a missing file raises here, naming the valid suites
     if tasks is None:
         env = _cached_env(name, image_size, camera_enabled, wrist_camera)
     else:

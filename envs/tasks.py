@@ -3,7 +3,8 @@
 A suite file (``envs/suites/NAME.yaml``) declares the scene's objects, the camera and ten tasks; each task
 is an instruction, initial placements (``regions`` ranges shared by the suite, or a per-task ``layout``
 of centres with the suite's ``jitter``), a success predicate (a conjunction of clauses) and a plan for the
-scripted expert. Adding a task is adding an entry. ``scene_from: goal`` reuses another suite's scene.
+scripted expert. Adding a task is adding an entry. ``scene_from: goal`` reuses another suite's scene. A suite
+kept elsewhere is named by its file's path (``env.suite: path/to/my_suite.yaml``).
 
 Success clauses:  [on, A, B]  [in, A, CONTAINER]  [lifted, A, HEIGHT]  [opened, DRAWER, DIST]
                   [pressed, BUTTON]  [at, A, [X0, X1, Y0, Y1]]
@@ -75,10 +76,26 @@ class SuiteSpec:
         return tuple(t.name for t in self.tasks)
 
 
-def _load_yaml(name: str) -> dict:
-    if name not in SUITES:
-        raise ValueError(f"unknown suite {name!r}; valid suites are {list(SUITES)}")
-    with open(os.path.join(SUITE_DIR, f"{name}.yaml")) as f:
+def is_suite_file(name: str) -> bool:
+    """Whether ``name`` names a suite by its YAML file (a path ending in .yaml or .yml) instead of by name."""
+    return isinstance(name, str) and name.endswith((".yaml", ".yml"))
+
+
+def suite_file(name: str, relative_to: str | None = None) -> str:
+    """The YAML file of suite ``name``: a shipped suite's file (``SUITES``), or ``name`` itself when it is a
+    path to a .yaml file (relative to the folder ``relative_to``, for a ``scene_from`` inside such a file)."""
+    if name in SUITES:
+        return os.path.join(SUITE_DIR, f"{name}.yaml")
+    if is_suite_file(name):
+        path = os.path.join(relative_to, name) if relative_to and not os.path.isabs(name) else name
+        if not os.path.isfile(path):
+            raise ValueError(f"suite file {path!r} does not exist")
+        return path
+    raise ValueError(f"unknown suite {name!r}; valid suites are {list(SUITES)}, or a path to a suite's .yaml file")
+
+
+def _load_yaml(name: str, relative_to: str | None = None) -> dict:
+    with open(suite_file(name, relative_to)) as f:
         return yaml.safe_load(f)
 
 
@@ -88,9 +105,11 @@ def _require(cond: bool, where: str, msg: str):
 
 
 def load_suite(name: str) -> SuiteSpec:
-    """Parse and validate ``envs/suites/NAME.yaml``; errors name the file, the task and the field."""
+    """Parse and validate ``envs/suites/NAME.yaml`` (or the suite file at the path ``name``, see
+    ``suite_file``); errors name the file, the task and the field."""
     raw = _load_yaml(name)
-    scene = _load_yaml(raw["scene_from"]) if "scene_from" in raw else raw
+    here = os.path.dirname(suite_file(name))
+    scene = _load_yaml(raw["scene_from"], here) if "scene_from" in raw else raw
     objects = tuple(ObjectSpec(name=o["name"], kind=o["kind"], color=o.get("color", "gray"),
                                size=tuple(o.get("size", (0.02, 0.02, 0.02))), pos=tuple(o.get("pos", (0.0, 0.0))))
                     for o in scene["objects"])
@@ -101,7 +120,7 @@ def load_suite(name: str) -> SuiteSpec:
     default_horizon = int(raw.get("horizon", scene.get("horizon", 160)))
     tasks = []
     for i, t in enumerate(raw["tasks"]):
-        where = f"suites/{name}.yaml task {i} ({t.get('name', '?')})"
+        where = f"{name if is_suite_file(name) else f'suites/{name}.yaml'} task {i} ({t.get('name', '?')})"
         for field in ("name", "instruction", "success", "plan"):
             _require(field in t, where, f"missing field {field!r}")
         placements = {}

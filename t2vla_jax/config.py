@@ -332,7 +332,7 @@ def _bool(name, value):
 
 def validate(cfg: Config) -> Config:
     """Raise ConfigError naming the first bad field and its allowed values."""
-    from envs.tasks import SUITES, load_suite
+    from envs.tasks import SUITES, is_suite_file, load_suite
     from t2vla_jax.reward import FUSION_STRATEGIES, REWARD_MODES
     from t2vla_jax.reward import KL_REDUCTIONS
     from t2vla_jax.policies.backbone import MAX_KEYPOINTS
@@ -353,7 +353,13 @@ def validate(cfg: Config) -> Config:
     _bool("progress", cfg.progress)
 
     e = cfg.env
-    _choice("env.suite", e.suite, SUITES)
+    if is_suite_file(e.suite):  # a suite kept outside envs/suites: it must load (errors name its file)
+        try:
+            load_suite(e.suite)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ConfigError(f"env.suite: {err}") from None
+    else:
+        _choice("env.suite", e.suite, SUITES)
     if e.tasks is not None:
         names = list(load_suite(e.suite).task_names)
         if not isinstance(e.tasks, list) or not e.tasks:

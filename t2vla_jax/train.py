@@ -571,6 +571,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("overrides", nargs="*", help="key.sub=value overrides, applied after the file")
     args = p.parse_args(argv)
     path = args.config or (DEFAULT_CONFIG if os.path.exists(DEFAULT_CONFIG) else None)
+    if path is None:  # e.g. an installed wheel, which carries no configs/ folder
+        print(f"[config] {DEFAULT_CONFIG} is not there: running the built-in defaults (the trainer's "
+              "full-size settings, meant for a GPU); pass --config FILE for another", file=sys.stderr)
     try:
         cfg = load_config(path, args.overrides)
     except ConfigError as e:

@@ -142,6 +142,19 @@ def test_cli_rejects_bad_config_before_compiling():
     assert "reward.mode must be one of" in out.stderr and "env_success" in out.stderr
 
 
+def test_cli_says_when_the_default_config_file_is_missing(monkeypatch, tmp_path, capsys):
+    """An installed wheel has no configs/ folder: the run must say it falls back to the built-in defaults."""
+    from t2vla_jax import train
+
+    monkeypatch.setattr(train, "DEFAULT_CONFIG", str(tmp_path / "configs" / "default.yaml"))
+    assert train.main(["reward.mode=oracle"]) == 2  # stops at the config error, after the note
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'configs' / 'default.yaml'} is not there: running the built-in defaults" in err
+    monkeypatch.undo()
+    assert train.main(["reward.mode=oracle"]) == 2
+    assert "is not there" not in capsys.readouterr().err
+
+
 def test_cli_help_lists_fields():
     out = subprocess.run([sys.executable, "-m", "t2vla_jax.train", "--help"], capture_output=True, text=True,
                          timeout=120)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from envs import tokenizer
-from envs.env import make_suite
+from envs.env import ManipulationEnv, make_suite
 from envs.expert import rollout_expert
 from envs.predicates import pred_at, pred_in, pred_lifted, pred_on, pred_opened, pred_pressed
 from envs.tasks import SUITES, load_suite
@@ -35,6 +35,39 @@ def test_every_suite_has_ten_tasks_and_tokenizes():
             assert tokenizer.UNK not in ids
             names.add((s, t.name))
     assert len(names) == 40
+
+
+def test_vocabulary_is_a_fixed_file_that_covers_every_shipped_suite():
+    vocab = tokenizer.vocabulary()
+    assert vocab[:2] == ("<pad>", "<unk>") and len(set(vocab)) == len(vocab)
+    shipped = {w for s in SUITES for t in load_suite(s).tasks for w in tokenizer.words(t.instruction)}
+    missing = sorted(shipped - set(vocab))
+    assert not missing, (f"append {missing} at the end of {tokenizer.VOCABULARY_FILE} (never reorder it: the "
+                         "shipped bases' instruction embeddings are indexed by its lines)")
+    assert len(vocab) <= 64, "the policies' embedding tables hold 64 ids; more would not load the shipped bases"
+    assert tokenizer.unknown_words("push the zebra") == ["zebra"]
+    assert list(tokenizer.encode("push the zebra")[:4]) == [vocab.index("push"), vocab.index("the"), tokenizer.UNK, 0]
+
+
+def test_a_suite_file_kept_elsewhere_loads_by_its_path(tmp_path):
+    from t2vla_jax.config import ConfigError, load_config
+
+    path = tmp_path / "my_suite.yaml"
+    path.write_text("suite: mine\nscene_from: goal\ntasks:\n"
+                    "  - {name: zebra_button, instruction: press the zebra button, success: [[pressed, button]],\n"
+                    "     plan: [[press, button]]}\n")
+    suite = load_suite(str(path))
+    assert suite.task_names == ("zebra_button",) and "button" in [o.name for o in suite.objects]
+    assert load_config(None, [f"env.suite={path}", "env.tasks=[zebra_button]"]).env.suite == str(path)
+    with pytest.warns(UserWarning, match=r"instruction words \['zebra'\] are not in the tokenizer's vocabulary"):
+        env = ManipulationEnv(str(path))
+    assert env.n_tasks == 1
+    with pytest.raises(ConfigError, match=r"env.suite: suite file '.*nowhere.yaml' does not exist"):
+        load_config(None, [f"env.suite={tmp_path / 'nowhere.yaml'}"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scene_from: goal\ntasks:\n  - {name: x, instruction: press the button, plan: [[press, button]]}\n")
+    with pytest.raises(ConfigError, match=r"env.suite: .*bad.yaml task 0 \(x\): missing field 'success'"):
+        load_config(None, [f"env.suite={bad}"])
 
 
 def test_bad_names_raise_clear_errors():
