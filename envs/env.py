@@ -269,7 +269,7 @@ class ManipulationEnv(Env):
 
     def clauses(self, data: mjx.Data, task_id: jax.Array) -> jax.Array:
         """(MAX_CLAUSES,) bool: each success clause of the task (unused ones hold); ``success`` is their
-        conjunction, and scripts/plan_progress.py reads them one by one."""
+        conjunction, and experiments/plan_progress.py reads them one by one."""
         t = self._task_arrays
         pos, yaw, floor, joint_q = self.entity_state(data)
         return clauses_hold(t["clause_type"][task_id], t["clause_a"][task_id], t["clause_b"][task_id],

@@ -1,24 +1,11 @@
 """The diagnosis scripts' own logic: the failure-mode classifier and the expert's blurred view (no MJX)."""
 
-import importlib.util
-import os
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _script(name):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "scripts", f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-fm = _script("failure_modes")
-tol = _script("expert_tolerance")
+from experiments import expert_tolerance as tol
+from experiments import failure_modes as fm
 
 
 def _episode(target_path, other_path=None, ee_path=None, success=False, t=10):
@@ -93,7 +80,7 @@ def test_blurred_view_perturbs_only_what_the_expert_reads():
 
 
 def test_position_probe_r2_finds_a_linear_signal_and_not_noise():
-    probe = _script("position_probe")
+    from experiments import position_probe as probe
     rng = np.random.default_rng(0)
     x = rng.normal(size=(50, 8))
     signal = x[:, :2] @ np.array([[1.0, 0.5], [-0.3, 2.0]])

@@ -278,7 +278,7 @@ def test_evaluator(env, base, prepared):
 
 
 def test_sampling_evaluator_temperature_and_key_are_live(env, base):
-    """The sampling evaluator (scripts/sampling_gap.py) is one compile for every temperature and key:
+    """The sampling evaluator (experiments/sampling_gap.py) is one compile for every temperature and key:
     near-zero temperature decodes the argmax whatever the key; at 1.6 the key changes the episode."""
     cfg, policy, params, stats = base
     run = evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS, n_videos=1, sample=True)

@@ -156,14 +156,14 @@ def test_compare_runs_plots_and_tabulates(tmp_path):
     _fake_run(tmp_path / "a", [0.6, 0.5], [0.2] * 10 + [0.3] * 10)
     _fake_run(tmp_path / "b", [0.6, 0.7], [0.25] * 20)
     out = tmp_path / "fig.png"
-    res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "compare_runs.py"), "--out", str(out),
-                          f"A={tmp_path / 'a'}", f"B={tmp_path / 'b'}"], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "experiments.compare_runs", "--out", str(out),
+                          f"A={tmp_path / 'a'}", f"B={tmp_path / 'b'}"], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert out.stat().st_size > 10_000
     assert "| A | 10 | 50.0% | [45.0, 55.0] | 20.0% / 30.0% |" in res.stdout
     assert "| B | 10 | 70.0% |" in res.stdout
-    bad = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "compare_runs.py"), "--out", str(out),
-                          str(tmp_path / "a")], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run([sys.executable, "-m", "experiments.compare_runs", "--out", str(out),
+                          str(tmp_path / "a")], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode != 0 and "LABEL=RUN_FOLDER" in bad.stderr
 
 
@@ -229,11 +229,11 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
     with open(base / "policy.json", "w") as f:
         json.dump(meta, f)
     argmax, mean = [1] * 25 + [0] * 25 + [0] * 50, [1] * 50 + [1] * 40 + [0] * 10
-    script = [sys.executable, os.path.join(ROOT, "scripts", "set_base_decode.py"), "--base", str(base)]
+    script = [sys.executable, "-m", "experiments.set_base_decode", "--base", str(base)]
 
     _measured(tmp_path / "few.json", base, 10, {"greedy argmax": argmax[:20], "greedy mean": mean[:20]})
     res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "few.json")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode != 0 and "all 50" in res.stderr  # a base's table is over every evaluation state
 
     _measured(tmp_path / "m.json", base, 50, {"greedy argmax": argmax, "greedy mean": mean})
@@ -242,16 +242,16 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
     with open(tmp_path / "run.json", "w") as f:
         json.dump(run, f)
     res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "run.json")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode != 0 and "checkpoint" in res.stderr  # a run's policy is not the base's
     res = subprocess.run(script + ["--rule", "smoothed:2", "--measured", str(tmp_path / "m.json")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode != 0 and "no row 'greedy smoothed:2'" in res.stderr
     with open(base / "policy.json") as f:
         assert "decode" not in json.load(f)["policy"]  # a refused call writes nothing
 
     res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "m.json")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     with open(base / "policy.json") as f:
         assert json.load(f)["policy"] == {"kind": "discrete", "size": "small", "decode": "mean"}
@@ -270,10 +270,10 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
     exec4 = [1] * 50 + [1] * 45 + [0] * 5
     _measured(tmp_path / "x.json", base, 50, {"greedy mean exec 8": mean, "greedy mean exec 4": exec4})
     res = subprocess.run(script + ["--rule", "mean", "--execute", "2", "--measured", str(tmp_path / "x.json")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode != 0 and "no row 'greedy mean exec 2'" in res.stderr
     res = subprocess.run(script + ["--rule", "mean", "--execute", "4", "--measured", str(tmp_path / "x.json")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     with open(base / "policy.json") as f:
         assert json.load(f)["policy"]["execute"] == 4
@@ -335,7 +335,7 @@ def test_policy_codec_is_what_a_discrete_base_can_emit():
     import numpy as np
 
     sys.path.insert(0, ROOT)
-    from scripts.expert_tolerance import policy_codec
+    from experiments.expert_tolerance import policy_codec
 
     with open(os.path.join(ROOT, "bases", "goal_discrete_full", "policy.json")) as f:
         meta = json.load(f)
@@ -359,7 +359,7 @@ def test_trace_vs_expert_landing_and_refusal(capsys):
     import numpy as np
 
     sys.path.insert(0, ROOT)
-    from scripts import trace_vs_expert
+    from experiments import trace_vs_expert
 
     ee = np.array([[0, 0, 0.2], [0, 0, 0.07], [0.01, 0.02, 0.05], [0, 0, 0.03]])
     assert trace_vs_expert.landing(ee, 0.06) == 2 and trace_vs_expert.landing(ee, 0.01) == -1
@@ -376,7 +376,7 @@ def test_plan_progress_pairs_steps_with_clauses_and_flags_an_undone_step():
     sys.path.insert(0, ROOT)
     from envs.env import make_suite
     from envs.tasks import PREDICATES
-    from scripts import plan_progress
+    from experiments import plan_progress
 
     env, _ = make_suite("long", image_size=8, camera_enabled=False)
     ta = env._task_arrays
@@ -408,8 +408,8 @@ def test_plan_progress_second_pick_reach_counts_only_after_step_one():
     import numpy as np
 
     sys.path.insert(0, ROOT)
-    from scripts import plan_progress
-    from scripts._bases import low_xy_distance
+    from experiments import plan_progress
+    from experiments.base_loading import low_xy_distance
 
     T = 10
     ee = np.zeros((T, 3)); ee[:, 2] = 0.2  # high above the table
@@ -435,7 +435,7 @@ def test_plan_progress_second_pick_reach_counts_only_after_step_one():
 def test_plan_progress_refuses_a_suite_without_multi_step_tasks():
     """Goal's tasks are all one plan step: the script says so instead of running an empty table."""
     sys.path.insert(0, ROOT)
-    from scripts import plan_progress
+    from experiments import plan_progress
 
     with pytest.raises(SystemExit, match="no task with a plan of two or more steps"):
         plan_progress.main(["--base", os.path.join(ROOT, "bases", "goal_flow_fewshot"), "--inits", "1"])
@@ -448,9 +448,9 @@ def test_plan_progress_refuses_a_suite_without_multi_step_tasks():
 def test_sampling_gap_refuses_bad_denoise_steps_before_compiling(tmp_path, kind, steps, message):
     base = tmp_path / f"spatial_{kind}"
     _fake_base(base, "spatial", f"{kind}_full", 0.5, 1000, policy={"kind": kind, "size": "tiny"})
-    script = [sys.executable, os.path.join(ROOT, "scripts", "sampling_gap.py"), "--base", str(base),
+    script = [sys.executable, "-m", "experiments.sampling_gap", "--base", str(base),
               "--temperatures", "--denoise-steps", steps]
-    res = subprocess.run(script, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(script, capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode != 0 and message in res.stderr, res.stderr[-500:]
 
 

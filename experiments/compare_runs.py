@@ -1,7 +1,7 @@
 """Plot several run folders side by side (eval success with its 95% CI, train-rollout success, reward,
 confidence, KL) and print their before/after table.
 
-    python scripts/compare_runs.py --out docs/figures/spatial_100ep_t2vla_vs_oracle.png \\
+    python -m experiments.compare_runs --out docs/figures/spatial_100ep_t2vla_vs_oracle.png \\
         T²VLA=docs/measurements/ttrl_spatial_h200_100ep/t2vla oracle=docs/measurements/ttrl_spatial_h200_100ep/oracle
 
 A run folder is what `python -m t2vla_jax.train` writes (``metrics.jsonl`` and ``eval/epoch_*.json``).
@@ -12,9 +12,8 @@ import json
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from t2vla_jax.plots import compare_runs  # noqa: E402
-from t2vla_jax.runlog import read_jsonl  # noqa: E402
+from t2vla_jax.plots import compare_runs
+from t2vla_jax.runlog import read_jsonl
 
 
 def load_run(folder):

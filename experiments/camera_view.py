@@ -3,17 +3,15 @@ sizes, side by side (docs/figures/camera_goal_push_blue_block_left.png). With ``
 shows the wrist camera; ``--expert-steps N`` first runs the scripted expert N steps (the gripper over
 the object), so the figure shows what the wrist view adds during the approach.
 
-    python scripts/camera_view.py --suite goal --task push_blue_block_left --sizes 32 64 \
+    python -m experiments.camera_view --suite goal --task push_blue_block_left --sizes 32 64 \
         --out docs/figures/camera_goal_push_blue_block_left.png
-    python scripts/camera_view.py --suite goal --task red_cube_on_plate --sizes 32 64 --wrist \
+    python -m experiments.camera_view --suite goal --task red_cube_on_plate --sizes 32 64 --wrist \
         --expert-steps 20 --out docs/figures/wrist_goal_red_cube_on_plate.png
 """
 import argparse
 import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
+import t2vla_jax  # noqa: F401  (JAX set-up first)
 
 
 def main(argv=None):

@@ -13,17 +13,15 @@ evaluation states) is, in this order of checks:
 ``closest_mm`` is the gripper's closest xy approach to A while low, per outcome (median): millimetres of
 aim error are what a better view of the scene could remove.
 
-    python scripts/failure_modes.py --base bases/goal_discrete_full --inits 20 \
+    python -m experiments.failure_modes --base bases/goal_discrete_full --inits 20 \
         --json docs/measurements/failure_modes/goal_discrete_full.json
 """
 import json
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import (LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance,  # noqa: E402
+import t2vla_jax  # noqa: F401  (JAX set-up first)
+from experiments.base_loading import (LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance,
                            parse_base_args, pick_place_tasks)
 
 OUTCOMES = ("success", "lifted", "wrong object", "reached", "not reached")

@@ -11,16 +11,14 @@ For every task that starts with ``pick_place A``, at each of its evaluation init
 
 An R^2 near 0 means the policy's first move does not depend on where the object is.
 
-    python scripts/position_probe.py --base bases/goal_discrete_full --inits 50
+    python -m experiments.position_probe --base bases/goal_discrete_full --inits 50
 """
 import argparse
 import json
 import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import load_base, pick_place_tasks  # noqa: E402
+import t2vla_jax  # noqa: F401  (JAX set-up first)
+from experiments.base_loading import load_base, pick_place_tasks
 
 
 def ridge_cv_r2(x, y, alpha=1.0, folds=5):

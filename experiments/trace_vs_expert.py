@@ -8,7 +8,7 @@ For each episode it reports the *landing point*, the gripper's xy the first time
 expert does but fails has a grasp or push problem; one that lands elsewhere has an aim problem, and the
 direction of the miss says which (e.g. between two tasks' landing points: it blends them).
 
-    python scripts/trace_vs_expert.py --base bases/goal_discrete_full --task push_blue_block_left --inits 8 \
+    python -m experiments.trace_vs_expert --base bases/goal_discrete_full --task push_blue_block_left --inits 8 \
         --json docs/measurements/trace/goal_push_blue_block_left.json
 """
 import argparse
@@ -17,9 +17,8 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import load_base  # noqa: E402
+import t2vla_jax  # noqa: F401  (JAX set-up first)
+from experiments.base_loading import load_base
 
 
 def landing(ee, land_z):
@@ -124,7 +123,7 @@ def main(argv=None):
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         dev = jax.devices()[0]
         with open(args.json, "w") as f:
-            json.dump({"command": "python scripts/trace_vs_expert.py " + " ".join(argv or sys.argv[1:]),
+            json.dump({"command": "python -m experiments.trace_vs_expert " + " ".join(argv or sys.argv[1:]),
                        "base": args.base, "task": args.task, "pace": args.pace, "land_z": args.land_z, "execute": args.execute,
                        "decode": args.decode or meta["policy"].get("decode"),
                        "device": f"{dev.platform} {getattr(dev, 'device_kind', '')}", "jax": jax.__version__,

@@ -6,7 +6,7 @@ episode, drawn per episode), and with ``--yaw-blind`` every object's yaw is read
 does not turn to a cube's face. Success is still judged on the true state. If a few millimetres of error
 or an unturned gripper already drop success, an image where a cube is ~2 px cannot be enough.
 
-    python scripts/expert_tolerance.py --suite goal --sigmas 0 3 6 10 --inits 20 \
+    python -m experiments.expert_tolerance --suite goal --sigmas 0 3 6 10 --inits 20 \
         --json docs/measurements/expert_tolerance/goal.json
 
 With ``--codec-base BASE`` every expert action also goes through what that base's policy can emit before
@@ -14,7 +14,7 @@ the env steps it: normalised by the base's action statistics (clipped to their 1
 gripper reduced to its sign), quantised to the discrete policy's bins, and mapped back. A task the
 expert solves only with actions outside that set cannot be imitated, however good the policy.
 
-    python scripts/expert_tolerance.py --suite goal --sigmas 0 --no-yaw-blind --inits 20 \
+    python -m experiments.expert_tolerance --suite goal --sigmas 0 --no-yaw-blind --inits 20 \
         --codec-base bases/goal_discrete_full --json docs/measurements/expert_tolerance/goal_codec.json
 """
 import argparse
@@ -23,8 +23,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
+import t2vla_jax  # noqa: F401  (JAX set-up first)
 
 
 class _BlurredView:
@@ -150,7 +149,7 @@ def main(argv=None):
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         dev = jax.devices()[0]
         with open(args.json, "w") as f:
-            json.dump({"command": "python scripts/expert_tolerance.py " + " ".join(argv or sys.argv[1:]),
+            json.dump({"command": "python -m experiments.expert_tolerance " + " ".join(argv or sys.argv[1:]),
                        "suite": args.suite, "inits": args.inits, "seed": args.seed, "codec_base": args.codec_base,
                        "device": f"{dev.platform} {getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                        "rows": rows}, f, indent=1)

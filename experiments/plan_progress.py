@@ -18,17 +18,15 @@ with the first clause about the same object. For every greedy episode on the fix
 The clauses are evaluated after the rollout, from the recorded joint positions (MJX kinematics), so the
 rollout is the evaluator's own.
 
-    python scripts/plan_progress.py --base bases/long_discrete_full --inits 20 \
+    python -m experiments.plan_progress --base bases/long_discrete_full --inits 20 \
         --json docs/measurements/plan_progress/long_discrete_full.json
 """
 import json
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
-from scripts._bases import LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance, parse_base_args  # noqa: E402
+import t2vla_jax  # noqa: F401  (JAX set-up first)
+from experiments.base_loading import LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance, parse_base_args
 
 NEAR_MISS_MM = 50.0
 

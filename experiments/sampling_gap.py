@@ -1,12 +1,12 @@
 """Success of a base policy decoded greedily (what evaluation measures) and sampled at the temperatures
 test-time RL rolls out with (what the update improves), on the same fixed evaluation states.
 
-    python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 10 --temperatures 1.0 1.6
-    python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 10 --temperatures \
+    python -m experiments.sampling_gap --base bases/spatial_discrete_full --inits 10 --temperatures 1.0 1.6
+    python -m experiments.sampling_gap --base bases/spatial_discrete_full --inits 10 --temperatures \
         --decodes argmax smoothed:2 smoothed:4 mean      # discrete greedy decoding rules, same states
-    python scripts/sampling_gap.py --base bases/object_discrete_full --inits 20 --temperatures \
+    python -m experiments.sampling_gap --base bases/object_discrete_full --inits 20 --temperatures \
         --decodes mean --execute 8 4 2                   # actions executed per chunk before re-planning
-    python scripts/sampling_gap.py --base bases/long_flow_fewshot --inits 20 --temperatures \
+    python -m experiments.sampling_gap --base bases/long_flow_fewshot --inits 20 --temperatures \
         --denoise-steps 5 10 20                          # flow: ODE steps of the greedy (noiseless) chain
 
 A large gap means gains of the sampled policy need not show in the greedy evaluation (docs/RESULTS.md).
@@ -16,12 +16,9 @@ keeps each row's per-episode successes; ``paired`` counts the episodes one rule 
 import argparse
 import dataclasses
 import json
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import t2vla_jax  # noqa: E402,F401  (JAX set-up first)
+import t2vla_jax  # noqa: F401  (JAX set-up first)
 
 
 def main(argv=None):

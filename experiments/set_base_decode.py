@@ -1,13 +1,13 @@
 """Make a measured greedy decoding rule a base's own: record it in the base's policy.json and replace its
-evaluation table by that rule's, taken from a ``scripts/sampling_gap.py --decodes`` result on all of the
+evaluation table by that rule's, taken from a ``experiments/sampling_gap.py --decodes`` result on all of the
 suite's evaluation states. Runs and evaluations that load the base with ``policy.decode: null`` (the
 default) then decode with it. With ``--execute K`` the rule also executes K actions of each chunk before
 re-planning (the row ``greedy RULE exec K`` of a ``sampling_gap.py --decodes RULE --execute ... K`` result),
 recorded as ``policy.execute``, which ``policy.execute: null`` then takes, in evaluation and test-time RL.
 
-    python scripts/sampling_gap.py --base bases/spatial_discrete_full --inits 50 --temperatures \\
+    python -m experiments.sampling_gap --base bases/spatial_discrete_full --inits 50 --temperatures \\
         --decodes argmax mean --out docs/measurements/decode_rules/spatial_discrete_full_cpu.json
-    python scripts/set_base_decode.py --base bases/spatial_discrete_full --rule mean \\
+    python -m experiments.set_base_decode --base bases/spatial_discrete_full --rule mean \\
         --measured docs/measurements/decode_rules/spatial_discrete_full_cpu.json
 
 The calibration curve (calibration.json) stays as measured, under the rule it was measured with; the
@@ -16,9 +16,7 @@ re-evaluation is added to it under ``decode_reevaluation``, and bases.json is re
 import argparse
 import json
 import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def main(argv=None):
@@ -29,7 +27,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True)
     p.add_argument("--rule", required=True, help="argmax, mean or smoothed:SIGMA, as passed to --decodes")
-    p.add_argument("--measured", required=True, help="the JSON written by scripts/sampling_gap.py --out")
+    p.add_argument("--measured", required=True, help="the JSON written by experiments/sampling_gap.py --out")
     p.add_argument("--execute", type=int, default=None, metavar="K",
                    help="also execute K actions of each chunk (the measured row 'greedy RULE exec K')")
     args = p.parse_args(argv)
