@@ -1,5 +1,5 @@
 """Make a measured greedy decoding rule a base's own: record it in the base's policy.json and replace its
-evaluation table by that rule's, taken from a ``experiments/sampling_gap.py --decodes`` result on all of the
+evaluation table by that rule's, taken from a ``python -m experiments.sampling_gap --decodes`` result on all of the
 suite's evaluation states. Runs and evaluations that load the base with ``policy.decode: null`` (the
 default) then decode with it. With ``--execute K`` the rule also executes K actions of each chunk before
 re-planning (the row ``greedy RULE exec K`` of a ``sampling_gap.py --decodes RULE --execute ... K`` result),
@@ -27,7 +27,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True)
     p.add_argument("--rule", required=True, help="argmax, mean or smoothed:SIGMA, as passed to --decodes")
-    p.add_argument("--measured", required=True, help="the JSON written by experiments/sampling_gap.py --out")
+    p.add_argument("--measured", required=True, help="the JSON written by python -m experiments.sampling_gap --out")
     p.add_argument("--execute", type=int, default=None, metavar="K",
                    help="also execute K actions of each chunk (the measured row 'greedy RULE exec K')")
     args = p.parse_args(argv)
