@@ -29,9 +29,9 @@ CONFIDENCE_POLICIES = ("current", "reference")
 
 @dataclasses.dataclass
 class EnvConfig:
-    suite: str = "goal"
+    suite: str = "goal"  # spatial, object, goal, long, or a path to a suite's .yaml file
     tasks: list | None = None  # subset of the suite's task names (null: all ten)
-    image_size: int = 32
+    image_size: int = 32  # camera resolution in pixels (square)
     wrist_camera: bool = False  # a second, downward image from the gripper (obs["wrist_image"])
     max_steps: int | None = None  # cap on every task's horizon (short CPU runs); null: the task's horizon
     # the fixed initial states evaluation uses and test-time RL starts from: "evaluation" (report) or
@@ -41,8 +41,8 @@ class EnvConfig:
 
 @dataclasses.dataclass
 class PolicyConfig:
-    kind: str = "discrete"
-    size: str = "tiny"
+    kind: str = "discrete"  # discrete (action tokens, OpenVLA-OFT style) or flow (flow matching, pi0 style)
+    size: str = "tiny"  # backbone size: tiny, small or base
     horizon: int = 8  # action chunk length H
     n_bins: int = 256  # discrete only
     # discrete only: greedy decoding rule for evaluation (argmax, smoothed, mean); null = the rule the
@@ -59,8 +59,8 @@ class PolicyConfig:
     # Gaussian log-density around the deterministic chunk; "draws": its kernel density among
     # flow_confidence_draws fresh samples (bandwidth flow_confidence_bandwidth, normalised action units)
     flow_confidence: str = "sde"
-    flow_confidence_draws: int = 4
-    flow_confidence_bandwidth: float = 0.1
+    flow_confidence_draws: int = 4  # flow_confidence: draws: fresh draws per chunk
+    flow_confidence_bandwidth: float = 0.1  # flow_confidence: draws: kernel width in normalised action units
     keypoints: int = 0  # spatial-softmax keypoint tokens of the image encoder (0: patch tokens only)
     # SFT: weight of an auxiliary loss that predicts the plan step's object positions from the backbone's
     # features (0: off, no extra head; > 0 needs demos that record `objects`)
@@ -81,17 +81,17 @@ class DemosConfig:
     hold_steps: int = 16  # steps kept after the expert finishes (it holds still: the policy learns to stop)
     keep_failed: bool = False  # failed expert episodes are dropped by default
     speed_min: float = 0.55  # the experts' per-episode pace factor is drawn from [speed_min, speed_max]
-    speed_max: float = 1.0
+    speed_max: float = 1.0  # (see speed_min)
 
 
 @dataclasses.dataclass
 class SFTConfig:
-    steps: int = 2000
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 1e-4
-    warmup: int = 100
-    log_every: int = 100
+    steps: int = 2000  # behaviour-cloning steps
+    batch_size: int = 64  # chunks per step
+    lr: float = 3e-4  # AdamW peak learning rate
+    weight_decay: float = 1e-4  # AdamW weight decay
+    warmup: int = 100  # linear warm-up steps (then cosine decay)
+    log_every: int = 100  # steps per logged loss
     ema_decay: float = 0.0  # moving average of the weights, saved instead of the raw weights (0 = off)
     augment_px: int = 2  # random image shifts of up to this many pixels (0 = off)
     checkpoint: str | None = None  # where the SFT policy goes; default: <run_dir>/sft
@@ -104,16 +104,16 @@ class EvalConfig:
     videos: int = 4  # rollout videos written per evaluation stage (0: none)
     # ttrl: also evaluate the sampling policy (at ttrl.temperature; flow: its noise level) on the same states
     sampled: bool = False
-    video_size: int = 96
+    video_size: int = 96  # pixels of the videos' frames
 
 
 @dataclasses.dataclass
 class RewardConfig:
-    mode: str = "t2vla"
-    fusion: str = "minmax"
-    similarity: str = "dtw"
-    normalization: str = "per_task"
-    per_batch_advantage: bool = False
+    mode: str = "t2vla"  # t2vla, local_only, global_only, raw_confidence, env_success (oracle) or random (control)
+    fusion: str = "minmax"  # fusion weight w: minmax (Eq. 11), static, max_routing, amf, sigmoid, zscore
+    similarity: str = "dtw"  # dtw (Eq. 8) or euclidean
+    normalization: str = "per_task"  # action bounds for DTW: per_task (batch + pool) or fixed [-1, 1]
+    per_batch_advantage: bool = False  # Eq. 13 over the whole batch instead of per group
     kl_reduce: str = "sum"  # Eq. 12 as written; "mean" divides the KL sum by the effective horizon
     random_p: float = 0.5  # mode "random" (the control arm): each rollout's reward is Bernoulli(random_p)
     # what DTW compares: "actions" (the policy's normalised actions, the paper's) or "ee" (the end-effector
@@ -128,33 +128,34 @@ class RewardConfig:
 class TTRLConfig:
     # The defaults are the engine settings under which the env-success oracle lifts the 1-shot bases
     # (docs/RESULTS.md, "The trainer's defaults"); configs/paper_ttrl.yaml keeps the paper's.
-    epochs: int = 300
+
+    epochs: int = 300  # test-time RL epochs (rollouts -> rewards -> update)
     groups: int = 64  # GRPO groups per epoch: (task, initial state) pairs
     group_size: int = 8  # rollouts per group
     temperature: float = 1.0  # discrete sampling temperature (flow uses policy.noise_level)
     init_source: str = "eval"  # groups start from the tasks' fixed states (env.states), or sampled ones
-    lr: float = 1e-4
-    schedule: str = "constant"
-    weight_decay: float = 0.0
-    clip_low: float = 0.2
-    clip_high: float = 0.28
+    lr: float = 1e-4  # Adam learning rate of the update
+    schedule: str = "constant"  # constant or cosine
+    weight_decay: float = 0.0  # AdamW weight decay
+    clip_low: float = 0.2  # PPO ratio clip below: 1 - clip_low
+    clip_high: float = 0.28  # PPO ratio clip above: 1 + clip_high (asymmetric, DAPO)
     # an entropy bonus makes Adam take full-size steps even when no group has a reward spread (every
     # advantage 0): 4 such steps at lr 1e-4 moved the tiny policy by ~0.6 nats per token
     entropy_coef: float = 0.0
-    grad_clip: float = 2.0
-    update_epochs: int = 1
-    minibatches: int = 8
+    grad_clip: float = 2.0  # global gradient-norm clip
+    update_epochs: int = 1  # passes over the epoch's rollouts
+    minibatches: int = 8  # minibatches per pass
     # one of grpo.LOSS_AGGS: token_mean (DAPO/veRL), seq_sum_mean (Eq. 14), seq_mean_token_mean
     loss_agg: str = "seq_mean_token_mean"
     # which tokens the update, the KL and the confidence score: "all", or "acted": only the dimensions the
     # environment acts on (roll and pitch, constant in the data, are never read by the controller)
     token_mask: str = "acted"
     gripper_sign: bool = True  # discrete policy: score the gripper token as its sign, all the env reads
-    kl_coef: float = 0.0
-    kl_target: float = 0.04
-    kl_horizon: float = 10000.0
-    adaptive_kl: bool = False
-    pool_size: int = 5
+    kl_coef: float = 0.0  # beta of Eq. 12 (KL penalty to the SFT policy)
+    kl_target: float = 0.04  # adaptive_kl: target KL per token
+    kl_horizon: float = 10000.0  # adaptive_kl: adaptation horizon in rollouts
+    adaptive_kl: bool = False  # adapt beta toward kl_target
+    pool_size: int = 5  # K, global experts kept per task (Eq. 7)
     # the effective horizon T_i of self-reward rollouts: robot_stop (DESIGN.md), fixed (the task's horizon),
     # or first_success (the paper-literal cut; it READS THE ENV'S SUCCESS, so it leaks: measurement only)
     horizon: str = "robot_stop"
@@ -166,23 +167,23 @@ class TTRLConfig:
     record_rollouts: bool = False  # write <run_dir>/rollouts/epoch_NNNN.npz, one row per rollout
     idle_chunks: int = 2  # robot-stops rule: this many consecutive chunks of little motion end a rollout
     idle_threshold: float = 0.004  # metres of end-effector motion per chunk counted as "stopped"
-    checkpoint_every: int = 10
-    keep_checkpoints: int = 3
+    checkpoint_every: int = 10  # epochs between checkpoints
+    keep_checkpoints: int = 3  # checkpoints kept (older ones are deleted)
     base: str | None = None  # SFT checkpoint to start from; default: <run_dir>/sft
 
 
 @dataclasses.dataclass
 class Config:
-    stage: str = "pipeline"
-    seed: int = 0
-    run_dir: str = "runs/default"
+    stage: str = "pipeline"  # demos, sft, eval, ttrl or pipeline (demos -> sft -> ttrl)
+    seed: int = 0  # every random stream of the run derives from it
+    run_dir: str = "runs/default"  # everything the run writes goes here
     # ttrl/pipeline: continue the run in run_dir from its last checkpoint (refused if the config differs in
     # a field that changes the computation, see rundir.fingerprint; ttrl.epochs may grow)
     resume: bool = False
     # ttrl/pipeline: remove the run already in run_dir (checkpoints, metrics, evaluations, configs) first;
     # without it (or resume) a run_dir holding checkpoints is refused
     overwrite: bool = False
-    progress: bool = True
+    progress: bool = True  # progress bars (off: one line per epoch)
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
     demos: DemosConfig = dataclasses.field(default_factory=DemosConfig)
@@ -480,24 +481,53 @@ def validate(cfg: Config) -> Config:
     return cfg
 
 
-def describe() -> str:
-    """Every field with its default, for ``--help``."""
+def field_notes() -> dict[str, str]:
+    """``{"section.field": note}``: each field's comment in this module's dataclasses (the comment at the end
+    of its line, else the comment lines just above it), one line, for ``--help``."""
+    import inspect
+    import re
+
+    notes = {}
+    for section, cls in (("", Config), *((f.name + ".", f.default_factory) for f in dataclasses.fields(Config)
+                                          if f.default_factory is not dataclasses.MISSING)):
+        above = []
+        for line in inspect.getsource(cls).splitlines()[1:]:
+            text = line.strip()
+            if text.startswith("#"):
+                above.append(text.lstrip("# ").strip())
+                continue
+            m = re.match(r"(\w+):[^#]*?(?:#\s*(.*))?$", text)
+            if m and not text.startswith(("def ", "@", "return")):
+                note = m.group(2) or " ".join(above)
+                if note:
+                    notes[section + m.group(1)] = note if len(note) <= 110 else note[:107].rstrip() + "..."
+            above = []
+    return notes
+
+
+def describe(path: str | None = None) -> str:
+    """Every field with the value a run without overrides uses (the config file at ``path`` over the
+    built-in defaults; the built-in one beside it where the file changes it) and its note, for ``--help``."""
     from t2vla_jax.grpo import LOSS_AGGS
     from t2vla_jax.policies.flow import FLOW_CONFIDENCES
     from t2vla_jax.scoring import POOL_INSERTS
     from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
 
     lines = []
+    notes = field_notes()
+    run = load_config(path, []) if path else Config()
 
-    def walk(obj, prefix):
+    def walk(obj, built_in, prefix):
         for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
+            value, default = getattr(obj, f.name), getattr(built_in, f.name)
             if dataclasses.is_dataclass(value):
-                walk(value, f"{prefix}{f.name}.")
-            else:
-                lines.append(f"  {prefix}{f.name} = {value!r}")
+                walk(value, default, f"{prefix}{f.name}.")
+                continue
+            key = prefix + f.name
+            line = f"  {key} = {value!r}" + (f"  [built-in: {default!r}]" if value != default else "")
+            lines.append(line + (f"  -- {notes[key]}" if key in notes else ""))
 
-    walk(Config(), "")
+    walk(run, Config(), "")
     allowed = {
         "stage": STAGES, "policy.kind": POLICY_KINDS, "policy.size": POLICY_SIZES,
         "ttrl.init_source": INIT_SOURCES, "ttrl.schedule": SCHEDULES, "ttrl.loss_agg": LOSS_AGGS,

@@ -566,7 +566,9 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m t2vla_jax.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="config fields (override any with key.sub=value):\n" + describe())
+                                epilog=f"config fields, as a run without overrides sets them ({os.path.relpath(DEFAULT_CONFIG)} over "
+                                       "the built-in defaults; override any with key.sub=value):\n"
+                                       + describe(DEFAULT_CONFIG if os.path.exists(DEFAULT_CONFIG) else None))
     p.add_argument("--config", default=None, help=f"YAML config (default: {os.path.relpath(DEFAULT_CONFIG)})")
     p.add_argument("overrides", nargs="*", help="key.sub=value overrides, applied after the file")
     args = p.parse_args(argv)

@@ -1,6 +1,7 @@
 """Fast tests (no MJX): config validation and CLI errors, action statistics, horizon rules, Wilson CIs."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -159,6 +160,11 @@ def test_cli_help_lists_fields():
     out = subprocess.run([sys.executable, "-m", "t2vla_jax.train", "--help"], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0 and "ttrl.idle_chunks" in out.stdout and "pipeline" in out.stdout
+    # the values a run without overrides uses (configs/default.yaml over the built-in defaults), each with a note
+    assert "  ttrl.epochs = 4  [built-in: 300]  -- " in out.stdout
+    assert "  ttrl.groups = 2  [built-in: 64]  -- GRPO groups per epoch" in out.stdout
+    fields = [ln for ln in out.stdout.splitlines() if re.match(r"  [a-z_.]+ = ", ln)]
+    assert len(fields) > 80 and [ln for ln in fields if " -- " not in ln] == []  # a new field needs its comment
 
 
 def test_action_stats_round_trip():
