@@ -16,23 +16,10 @@ def low_xy_distance(ee, obj):
 
 
 def load_base(path: str, decode: str | None = None):
-    """A policy folder (calibrate or the sft stage) with the env it was evaluated in; ``decode`` overrides
-    a discrete base's greedy decoding rule."""
-    from envs.env import make_suite, observation_spec
-    from t2vla_jax import checkpoint
-    from t2vla_jax.actions import ActionStats
-    from t2vla_jax.config import PolicyConfig
-    from t2vla_jax.policies import make_policy
+    """A policy folder with the env it was evaluated in (``t2vla_jax.bases.load_standalone``)."""
+    from t2vla_jax.bases import load_standalone
 
-    meta = checkpoint.load_policy_meta(path)
-    if decode is not None and meta["policy"]["kind"] == "discrete":
-        meta = dict(meta, policy=dict(meta["policy"], decode=decode))
-    policy = make_policy(PolicyConfig(**meta["policy"]))
-    wrist = meta.get("wrist_camera", False)
-    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)
-    spec = observation_spec(meta["image_size"], wrist)
-    params = checkpoint.load_policy(path, checkpoint.params_like(policy, spec))
-    return meta, policy, env, params, ActionStats.from_json(meta["action_stats"])
+    return load_standalone(path, decode)
 
 
 def pick_place_tasks(env) -> list[int]:

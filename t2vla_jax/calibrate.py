@@ -10,7 +10,7 @@ trains with SFT and is evaluated every ``--eval-every`` steps on the suite's fix
 SFT budget (number of steps) is *calibrated*: the first evaluated checkpoint inside the target band is kept,
 else the one closest to it. (This selects the budget on the evaluation states, which is what "calibrate
 the base" means here; the T²VLA runs that start from a base never see success.) Every kept base is saved
-with ``checkpoint.save_policy`` under ``OUT/<suite>_<regime>`` with its evaluation table and the whole
+with ``bases.save`` under ``OUT/<suite>_<regime>`` with its evaluation table and the whole
 success-vs-steps curve in ``calibration.json``; ``OUT/bases.json`` indexes every base in ``OUT``. Several
 suites at once on one GPU: ``scripts/gpu/calibrate_suites.sh``.
 """
@@ -92,7 +92,7 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
     import numpy as np
 
     from envs.env import make_suite
-    from t2vla_jax import checkpoint, demos, evaluate, sft
+    from t2vla_jax import bases, demos, evaluate, sft
     from t2vla_jax.config import PolicyConfig
     from t2vla_jax.policies import make_policy
 
@@ -157,18 +157,16 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
         best = _pick(curve, spec["band"])
         summary = evaluate.summarize(best["per_episode"], list(env.suite.task_names), inits, suite)
         rule = (best.get("decode"), best.get("execute"))
-        meta = {"policy": vars(pcfgs[rule]), "action_stats": stats.to_json(), "suite": suite,
-                "tasks": list(env.suite.task_names), "image_size": env.image_size,
-                "wrist_camera": env.wrist_camera,
-                "demos": {"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
-                          "speed_range": list(speed_range)},
-                # the cosine schedule's length decides the weights at a given step, so it is recorded too
-                "sft": {"steps": best["steps"], "schedule_steps": max_steps, "augment_px": augment_px, "batch_size": batch_size, "lr": lr,
-                        "ema_decay": ema_decay},
-                "regime": name, "tag": tag,
-                "band": spec["band"]}
+        meta = bases.metadata(vars(pcfgs[rule]), stats, suite=suite, tasks=env.suite.task_names,
+                              image_size=env.image_size, wrist_camera=env.wrist_camera,
+                              demos={"per_task": per_task, "seed": seed, "episodes": data["meta"]["episodes"],
+                                     "speed_range": list(speed_range)},
+                              # the cosine schedule's length decides the weights at a given step: recorded too
+                              sft={"steps": best["steps"], "schedule_steps": max_steps, "augment_px": augment_px,
+                                   "batch_size": batch_size, "lr": lr, "ema_decay": ema_decay},
+                              regime=name, tag=tag, band=spec["band"])
         path = os.path.join(out, f"{suite}_{name}{tag}")
-        checkpoint.save_policy(path, best["params"], meta)
+        bases.save(path, best["params"], meta)
         with open(os.path.join(path, "eval.json"), "w") as f:
             json.dump(summary, f, indent=1)
         with open(os.path.join(path, "eval.md"), "w") as f:
@@ -191,58 +189,6 @@ def calibrate_suite(suite, regimes, out, *, seed, full_demos, tasks, speed_range
     return results
 
 
-def write_index(out: str) -> dict:
-    """``OUT/bases.json``: every base folder under ``out`` (this run's and earlier ones) with its success,
-    CI, demonstrations, pace range, band and success-vs-steps curve, read back from the folders."""
-    index = {}
-    for name in sorted(os.listdir(out)):
-        path = os.path.join(out, name)
-        if not os.path.exists(os.path.join(path, "calibration.json")):
-            continue
-        with open(os.path.join(path, "policy.json")) as f:
-            meta = json.load(f)
-        with open(os.path.join(path, "eval.json")) as f:
-            overall = json.load(f)["overall"]
-        with open(os.path.join(path, "calibration.json")) as f:
-            calib = json.load(f)
-        index.setdefault(meta["suite"], {})[meta["regime"] + meta.get("tag", "")] = {
-            "steps": calib["chosen_steps"], "success": overall["rate"], "ci95": overall["ci95"],
-            # bases made before it was recorded say null: see docs/RESULTS.md for their commands
-            "schedule_steps": meta.get("sft", {}).get("schedule_steps"),
-            "per_task": meta["demos"]["per_task"], "size": meta["policy"].get("size"),
-            # calibrate's --seed, which seeds the demonstrations and SFT alike (the shipped bases differ)
-            "seed": meta["demos"].get("seed"),
-            "image_size": meta.get("image_size", 32), "keypoints": meta["policy"].get("keypoints", 0),
-            "object_aux": meta["policy"].get("object_aux", 0.0),
-            "object_frame": meta["policy"].get("object_frame", "world"),
-            "flow_expert": meta["policy"].get("flow_expert", "mlp") if meta["policy"]["kind"] == "flow" else None, "wrist_camera": meta.get("wrist_camera", False),
-            # bases made before the option existed were trained with 2-pixel shifts
-            "augment_px": meta.get("sft", {}).get("augment_px", 2),
-            # bases made before the pace option existed used the experts' default pace then, 0.55-1.0
-            "speed_range": meta["demos"].get("speed_range", [0.55, 1.0]), "band": calib["band"],
-            # bases made before the decoding option existed were evaluated by argmax
-            "decode": (meta["policy"].get("decode", "argmax") if meta["policy"]["kind"] == "discrete" else None),
-            # actions executed per chunk (bases made before the option existed execute the whole chunk)
-            "execute": meta["policy"].get("execute") or meta["policy"].get("horizon", 8),
-            # why SFT stopped (band, budget, schedule); null for bases made before it was recorded
-            "stopped": calib.get("stopped"),
-            "curve": calib["curve"]}
-    # the success on both sets of initial states (experiments.record_base_sets) is not in the folders:
-    # keep it for every base that is still the one it was measured on (same steps and success)
-    old_path = os.path.join(out, "bases.json")
-    if os.path.exists(old_path):
-        with open(old_path) as f:
-            old = json.load(f)
-        for suite, regimes in index.items():
-            for regime, entry in regimes.items():
-                prev = old.get(suite, {}).get(regime, {})
-                if (prev.get("steps"), prev.get("success")) == (entry["steps"], entry["success"]):
-                    entry.update({k: prev[k] for k in ("selection", "evaluation") if k in prev})
-    with open(old_path, "w") as f:
-        json.dump(index, f, indent=1)
-    return index
-
-
 class _Parser(argparse.ArgumentParser):
     """A bad argument is one short line (the usage of this many options fills a screen)."""
 
@@ -252,6 +198,7 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv=None):
     from envs.tasks import SUITES, load_suite
+    from t2vla_jax.bases import write_index
     from t2vla_jax.config import POLICY_SIZES, PolicyConfig
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES

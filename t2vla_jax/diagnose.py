@@ -196,9 +196,9 @@ def best_variant(rep: dict, prefix: str) -> str | None:
 
 def _load_params(cfg, args, env, policy):
     """(params, stats, what) from ``--run`` (its last checkpoint) or the config's base."""
-    from t2vla_jax.train import load_base
+    from t2vla_jax import bases
 
-    params, stats, _ = load_base(cfg, policy)
+    params, stats, _ = bases.load(cfg, policy)
     if not args.run:
         return params, stats, cfg.base_dir
     from t2vla_jax import ttrl
@@ -216,7 +216,9 @@ def main(argv=None) -> int:
     from t2vla_jax.config import ConfigError, load_config
     from t2vla_jax.policies import make_policy
     from t2vla_jax.reward import CONTROL_MODES, SELF_REWARD_MODES
-    from t2vla_jax.train import _compilation_cache, _env, resolve_decode, resolve_execute
+    from t2vla_jax import bases
+    from t2vla_jax.stages import make_env
+    from t2vla_jax.train import _compilation_cache
 
     p = argparse.ArgumentParser(prog="python -m t2vla_jax.diagnose", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -252,15 +254,18 @@ def main(argv=None) -> int:
         return 2
     if cfg.env.states != "selection":
         _say(f"[diagnose] WARNING: env.states={cfg.env.states}: choices belong on the selection states")
-    resolve_decode(cfg)
-    resolve_execute(cfg)
+    try:
+        cfg = bases.with_base_rules(cfg)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     out_dir = args.out or os.path.join(cfg.run_dir, "diagnose")
     os.makedirs(out_dir, exist_ok=True)
     if args.report_only:
         what = cfg.base_dir if not args.run else args.run
     else:
         _compilation_cache()
-        env = _env(cfg)
+        env = make_env(cfg)
         policy = make_policy(cfg.policy)
         try:
             params, stats, what = _load_params(cfg, args, env, policy)

@@ -96,3 +96,14 @@ def markdown_table(summary: dict, title: str = "") -> str:
         lines.append(f"| {name} | {r['successes']}/{r['episodes']} | {100 * r['rate']:.1f}% | "
                      f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}] |")
     return "\n".join(lines)
+
+
+def run_evaluators(cfg, env, policy, stats):
+    """A run's two evaluators on ``cfg.env.states``: the greedy one (filming ``eval.videos`` episodes) and,
+    with ``eval.sampled``, the sampling one (``evaluate(params, temperature, key)``), else None. The eval
+    and ttrl stages and the ahead-of-time compilation (``precompile``) build them here, so the programs
+    compiled ahead are the ones the stage calls."""
+    kw = dict(n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps, states=cfg.env.states)
+    greedy = make_evaluator(env, policy, stats, n_videos=cfg.eval.videos, **kw)
+    sampler = make_evaluator(env, policy, stats, sample=True, **kw) if cfg.eval.sampled else None
+    return greedy, sampler

@@ -56,12 +56,7 @@ def start(cfg, env, stats, obs_spec) -> Prepared | None:
     if len(jax.devices()) > 1:
         return None
     policy = make_policy(cfg.policy)
-    evaluator = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                        n_videos=cfg.eval.videos, states=cfg.env.states)
-    sampler = None
-    if cfg.eval.sampled:
-        sampler = evaluate.make_evaluator(env, policy, stats, n_inits=cfg.eval.inits, max_steps=cfg.env.max_steps,
-                                          sample=True, states=cfg.env.states)
+    evaluator, sampler = evaluate.run_evaluators(cfg, env, policy, stats)
     trainer = ttrl.Trainer(cfg, env, policy, stats)
     params = checkpoint.params_like(policy, obs_spec)
 

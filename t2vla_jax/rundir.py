@@ -36,6 +36,15 @@ class RunDirError(ValueError):
     to pass instead."""
 
 
+def main_process() -> bool:
+    """One process writes the run folder's own files (several hosts may share it)."""
+    if os.environ.get("T2VLA_DISTRIBUTED") != "1":
+        return True
+    import jax
+
+    return jax.process_index() == 0
+
+
 def checkpoints_dir(cfg) -> str:
     return os.path.join(cfg.run_dir, "checkpoints")
 
@@ -174,10 +183,9 @@ def sft_exists(cfg) -> bool:
 def check_kept_sft(cfg) -> None:
     """Raise RunDirError if the SFT policy in ``cfg.sft_dir`` was made with other SFT or demonstration
     settings than this config's (the policy settings are checked where the base is loaded)."""
-    from t2vla_jax import checkpoint
-    from t2vla_jax.train import check_base_matches
+    from t2vla_jax import bases
 
-    meta = checkpoint.load_policy_meta(cfg.sft_dir)
+    meta = bases.read_meta(cfg.sft_dir)
     want = cfg.to_dict()
     diff = {f"sft.{k}": (v, want["sft"][k]) for k, v in (meta.get("sft") or {}).items()
             if k in want["sft"] and k not in _SFT_FREE and v != want["sft"][k]}
@@ -190,6 +198,6 @@ def check_kept_sft(cfg) -> None:
                           f"config) in {_fields(diff)}; resume with its values, pass overwrite=true with resume=false to "
                           "train it again, or choose another run_dir")
     try:
-        check_base_matches(cfg, meta)
+        bases.check_matches(cfg, meta, cfg.sft_dir)
     except ValueError as e:
         raise RunDirError(f"resume=true keeps the SFT policy in {cfg.sft_dir}, but {e}") from None

@@ -1,5 +1,6 @@
-"""A run folder's logs: JSON-lines metrics (flushed every line, so nothing is lost on a kill) and
-TensorBoard events (tensorboardX; skipped with a warning if it is not installed)."""
+"""A run folder's logs: JSON-lines metrics (flushed every line, so nothing is lost on a kill), TensorBoard
+events (tensorboardX; skipped with a warning if it is not installed), the per-rollout record, and
+``TTRLRecord``, which writes all a ttrl run keeps per epoch and at its end."""
 
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ class MetricsLog:
         self._f.close()
         if self._tb is not None:
             self._tb.close()
+            self._tb = None
 
 
 def read_jsonl(path: str) -> list[dict]:
@@ -116,3 +118,80 @@ def read_rollouts(run_dir: str, as_frame: bool = False):
     df = pd.DataFrame(cols)
     df["chunk_logp"] = list(chunk)
     return df
+
+
+class TTRLRecord:
+    """Everything a ttrl run writes per epoch and at its end, in one place: ``metrics.jsonl`` and the
+    TensorBoard events (the rows are kept in memory too, so the curves are not re-read from the file), the
+    per-rollout record (``ttrl.record_rollouts``), the rollouts' trajectory plots of the first and last
+    epoch, the early rollouts' confidence-vs-success scatter, and at the end ``plots/learning_curves.png``
+    and ``result.json``. ``start`` is the epoch a resumed run continues from (0: from the base policy)."""
+
+    SCATTER_EPOCHS = 5  # the (near-)base policy's rollouts make the confidence-vs-success scatter
+
+    def __init__(self, cfg, start: int):
+        self.cfg, self.start = cfg, start
+        self.plot_dir = os.path.join(cfg.run_dir, "plots")
+        os.makedirs(self.plot_dir, exist_ok=True)
+        path = os.path.join(cfg.run_dir, "metrics.jsonl")
+        # on resume the rows up to the checkpoint stay; from the base policy every row is recomputed
+        self.log = MetricsLog(path, os.path.join(cfg.run_dir, "tb", "ttrl"),
+                              keep_until=(start + 1 if start else 0) if cfg.resume else None)
+        self.rows = [r for r in read_jsonl(path) if "reward" in r] if start else []
+        self.scatter = {"confidence": [], "success": []}
+        self.first_epoch_s = None
+
+    def evaluation(self, entry: dict) -> None:
+        row = {"epoch": entry["epoch"], "eval_success": entry["success"]}
+        if entry.get("sampled") is not None:
+            row["eval_sampled_success"] = entry["sampled"]
+        self.log.write(row, step=entry["epoch"], prefix="eval/")
+
+    def epoch(self, epoch: int, metrics: dict, extras: dict, seconds: float) -> None:
+        """Epoch ``epoch`` (1-based) has run: its metrics row and, where due, its rollouts' files."""
+        import jax
+        import numpy as np
+
+        from t2vla_jax import plots
+
+        if self.first_epoch_s is None:
+            self.first_epoch_s = seconds
+        if self.cfg.ttrl.record_rollouts:
+            write_rollouts(self.cfg.run_dir, epoch, jax.device_get(extras["rollouts"]))
+        row = {"epoch": epoch, **{k: float(v) for k, v in metrics.items() if k != "finite"}, "epoch_s": seconds}
+        self.log.write(row, step=epoch, prefix="train/")
+        self.rows.append(row)
+        if epoch == self.start + 1 or epoch == self.cfg.ttrl.epochs:
+            ex = jax.device_get(extras)
+            plots.trajectory_projection(ex["actions"], ex["length"], ex["task_id"], ex["success"],
+                                        ex["expert_index"], ex["expert_present"],
+                                        os.path.join(self.plot_dir, f"trajectories_epoch_{epoch:04d}.png"))
+        if epoch <= self.start + self.SCATTER_EPOCHS:
+            self.scatter["confidence"] += np.asarray(extras["confidence"]).tolist()
+            self.scatter["success"] += np.asarray(extras["success"]).tolist()
+            with open(os.path.join(self.cfg.run_dir, "confidence_vs_success.json"), "w") as f:
+                json.dump({"r": plots.pearson_r(self.scatter["confidence"], self.scatter["success"]),
+                           "epochs": [self.start + 1, epoch], **self.scatter}, f)
+
+    def close(self) -> None:
+        self.log.close()
+
+    def finish(self, evals: list[dict]) -> tuple[dict, float]:
+        """The learning curves, the scatter's plot and ``result.json``; returns (result, r)."""
+        import numpy as np
+
+        from t2vla_jax import plots
+
+        self.close()
+        plots.learning_curves(self.rows, evals, os.path.join(self.plot_dir, "learning_curves.png"))
+        r = float("nan")
+        if self.scatter["confidence"]:
+            r = plots.confidence_scatter(self.scatter["confidence"], self.scatter["success"],
+                                         os.path.join(self.plot_dir, "confidence_vs_success.png"), "early rollouts:")
+        result = {"before": evals[0] if evals else None, "after": evals[-1] if evals else None,
+                  "confidence_success_r": r, "first_epoch_s": self.first_epoch_s, "epochs": self.cfg.ttrl.epochs,
+                  "mode": self.cfg.reward.mode}
+        with open(os.path.join(self.cfg.run_dir, "result.json"), "w") as f:  # an undefined r is null, not NaN
+            json.dump({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in result.items()},
+                      f, indent=1)
+        return result, r

@@ -30,12 +30,12 @@ def test_every_shipped_config_is_valid(path):
         with open(os.path.join(cfg.ttrl.base, "policy.json")) as f:
             meta = json.load(f)
         assert (meta["suite"], meta["policy"]["kind"]) == (cfg.env.suite, cfg.policy.kind)
-        from t2vla_jax.train import check_base_matches
-        check_base_matches(cfg, meta)  # what the trainer checks before loading: settings, image size
+        from t2vla_jax.bases import check_matches
+        check_matches(cfg, meta)  # what the trainer checks before loading: settings, image size
 
 
 def test_base_check_names_the_mismatch_and_fills_unrecorded_fields():
-    from t2vla_jax.train import check_base_matches
+    from t2vla_jax.bases import check_matches as check_base_matches
 
     cfg = load_config(None, ["policy.size=small"])
     old = {"policy": {"kind": "discrete", "size": "small", "horizon": 8, "n_bins": 256}, "image_size": 32}

@@ -1,4 +1,4 @@
-"""What a run tells its user on the console, and how it reacts to a non-finite gradient (t2vla_jax/train.py),
+"""What a run tells its user on the console, and how it reacts to a non-finite gradient (t2vla_jax/ttrl_loop.py),
 checked without MJX."""
 
 import types
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2vla_jax import checkpoint, evaluate, rundir, train, ttrl
+from t2vla_jax import bases, checkpoint, evaluate, reports, rundir, ttrl, ttrl_loop
 from t2vla_jax.config import load_config
 from t2vla_jax.scoring import Scores
 
@@ -20,27 +20,27 @@ def _entry(epoch, episodes):
 
 
 def test_identical_episodes_compares_every_episode():
-    assert train.episode_outcomes([True, False, False, True]) == "1001"
-    assert train.identical_episodes(_entry(0, "1001"), _entry(5, "1001"))
+    assert reports.episode_outcomes([True, False, False, True]) == "1001"
+    assert reports.identical_episodes(_entry(0, "1001"), _entry(5, "1001"))
     # the same rate with two episodes swapped is not identical
-    assert not train.identical_episodes(_entry(0, "1001"), _entry(5, "0101"))
-    assert not train.identical_episodes(_entry(0, "1001"), _entry(5, "1011"))
+    assert not reports.identical_episodes(_entry(0, "1001"), _entry(5, "0101"))
+    assert not reports.identical_episodes(_entry(0, "1001"), _entry(5, "1011"))
     # one evaluation only (before = after), or entries that do not record their episodes
-    assert not train.identical_episodes(_entry(0, "1001"), _entry(0, "1001"))
+    assert not reports.identical_episodes(_entry(0, "1001"), _entry(0, "1001"))
     old = {"epoch": 0, "success": 0.5, "ci95": [0.0, 1.0]}
-    assert not train.identical_episodes(old, dict(old, epoch=5))
+    assert not reports.identical_episodes(old, dict(old, epoch=5))
 
 
 def test_before_after_table_notes_identical_episodes():
     cfg = load_config(None, [])
-    same = train._before_after(cfg, [_entry(0, "1001"), _entry(3, "1001")], float("nan"))
+    same = reports.before_after(cfg, [_entry(0, "1001"), _entry(3, "1001")], float("nan"))
     assert "identical episode by episode (4 greedy episodes" in same
-    moved = train._before_after(cfg, [_entry(0, "1001"), _entry(3, "0101")], float("nan"))
+    moved = reports.before_after(cfg, [_entry(0, "1001"), _entry(3, "0101")], float("nan"))
     assert "identical" not in moved and "| after | 3 | 50.0% |" in moved
 
 
 # -------------------------------------------------------------------------------------------------
-# A real run loop (train.run_ttrl) and a real jitted epoch (ttrl.Trainer._epoch: update, optimiser, the
+# A real run loop (ttrl_loop.run_ttrl) and a real jitted epoch (ttrl.Trainer._epoch: update, optimiser, the
 # finite flag) around stub rollout and scoring phases and a stub policy: no MJX, compiles in seconds.
 BAD_EPOCH = 1  # from this epoch on the update's gradient is non-finite; rewards stay finite throughout
 
@@ -99,8 +99,8 @@ class _StubTrainer(ttrl.Trainer):
 @pytest.fixture
 def stub_run(monkeypatch, tmp_path):
     env = types.SimpleNamespace(n_tasks=2, suite=types.SimpleNamespace(name="goal", task_names=("press_button", "open_drawer")))
-    monkeypatch.setattr(train, "_env", lambda cfg: env)
-    monkeypatch.setattr(train, "load_base", lambda cfg, policy: ({"w": jnp.full(3, 0.5)}, None, {}))
+    monkeypatch.setattr(ttrl_loop, "make_env", lambda cfg: env)
+    monkeypatch.setattr(bases, "load", lambda cfg, policy: ({"w": jnp.full(3, 0.5)}, None, {}))
     monkeypatch.setattr(ttrl, "Trainer", _StubTrainer)
     outcomes = np.array([True, False, True, False])
     monkeypatch.setattr(evaluate, "make_evaluator", lambda *a, **k: (lambda params: (outcomes, np.zeros(4, int), None)))
@@ -117,8 +117,8 @@ def _all_finite(tree):
 
 def test_non_finite_gradient_stops_the_run_and_keeps_no_non_finite_params(stub_run, capsys):
     cfg = stub_run
-    with pytest.raises(train.RunStopped, match=f"non-finite .* at epoch {BAD_EPOCH}: .* last good checkpoint is epoch {BAD_EPOCH}"):
-        train.run_ttrl(cfg)
+    with pytest.raises(ttrl_loop.RunStopped, match=f"non-finite .* at epoch {BAD_EPOCH}: .* last good checkpoint is epoch {BAD_EPOCH}"):
+        ttrl_loop.run_ttrl(cfg)
     (s0, good, m0), (s1, bad, m1) = _StubTrainer.seen
     assert bool(m0["finite"]) and _all_finite(good.params) and not np.array_equal(good.params["w"], s0.params["w"])
     # the bad epoch: finite rewards and loss, a non-finite gradient, and the epoch flags it

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import t2vla_jax  # noqa: F401
-from t2vla_jax import checkpoint, rundir, train
+from t2vla_jax import bases, checkpoint, rundir, train
 from t2vla_jax.checkpoint import CheckpointError, TrainCheckpoints
 from t2vla_jax.config import ConfigError, load_config
 
@@ -42,10 +42,7 @@ def _cli(run_dir, *overrides, cwd=ROOT):
 
 def _resolved(overrides):
     """The config as ``train.run`` sees it (the base's decode and execute rules filled in)."""
-    cfg = load_config(None, overrides)
-    train.resolve_decode(cfg)
-    train.resolve_execute(cfg)
-    return cfg
+    return bases.with_base_rules(load_config(None, overrides))
 
 
 def _earlier_run(run_dir, overrides=TTRL, epochs=(2, 4)):
@@ -172,8 +169,11 @@ def _sft(run_dir, **sft):
 
 
 def _stub_stages(monkeypatch, calls):
-    for name in ("run_demos", "run_sft", "run_ttrl", "_env", "_precompile"):
-        monkeypatch.setattr(train, name, lambda *a, name=name, **k: calls.append(name))
+    from t2vla_jax import stages, ttrl_loop
+
+    for module, name in ((stages, "run_demos"), (stages, "run_sft"), (ttrl_loop, "run_ttrl"), (stages, "make_env"),
+                         (train, "_precompile")):
+        monkeypatch.setattr(module, name, lambda *a, name=name, **k: calls.append(name))
 
 
 def test_pipeline_resume_keeps_the_sft_policy(tmp_path, monkeypatch, capsys):
@@ -188,10 +188,10 @@ def test_pipeline_resume_keeps_the_sft_policy(tmp_path, monkeypatch, capsys):
     # without resume, or without an SFT policy, the pipeline makes them
     calls.clear()
     train.run(load_config(None, [f"run_dir={run_dir}", "progress=false"]))
-    assert calls == ["_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
+    assert calls == ["make_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
     calls.clear()
     train.run(load_config(None, [f"run_dir={tmp_path / 'other'}", "resume=true", "progress=false"]))
-    assert calls == ["_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
+    assert calls == ["make_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
 
 
 def test_pipeline_resume_refuses_an_sft_policy_made_otherwise(tmp_path, monkeypatch):

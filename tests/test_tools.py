@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from t2vla_jax.calibrate import _pick, paired_counts, progress_every, stop_reason, stop_training, write_index
+from t2vla_jax.bases import write_index
+from t2vla_jax.calibrate import _pick, paired_counts, progress_every, stop_reason, stop_training
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -220,7 +221,7 @@ def _measured(path, base, inits, rows):
                             for m, e in rows.items()]}, f)
 
 
-def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
+def test_set_rule_records_the_rule_and_its_table(tmp_path):
     base = tmp_path / "bases" / "spatial_discrete_full"
     _fake_base(base, "spatial", "discrete_full", 0.5, 5000, [0.9, 1.0], {"kind": "discrete", "size": "small"})
     with open(base / "policy.json") as f:
@@ -229,7 +230,7 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
     with open(base / "policy.json", "w") as f:
         json.dump(meta, f)
     argmax, mean = [1] * 25 + [0] * 25 + [0] * 50, [1] * 50 + [1] * 40 + [0] * 10
-    script = [sys.executable, "-m", "experiments.set_base_decode", "--base", str(base)]
+    script = [sys.executable, "-m", "t2vla_jax.bases", "set-rule", "--base", str(base)]
 
     _measured(tmp_path / "few.json", base, 10, {"greedy argmax": argmax[:20], "greedy mean": mean[:20]})
     res = subprocess.run(script + ["--rule", "mean", "--measured", str(tmp_path / "few.json")],
@@ -283,8 +284,11 @@ def test_set_base_decode_records_the_rule_and_its_table(tmp_path):
 
 
 def test_null_decode_takes_the_bases_rule(tmp_path):
+    from t2vla_jax.bases import with_base_rules
     from t2vla_jax.config import load_config
-    from t2vla_jax.train import resolve_decode
+
+    def resolve_decode(cfg):
+        return with_base_rules(cfg).policy.decode
 
     base = tmp_path / "b"
     os.makedirs(base)
@@ -300,8 +304,11 @@ def test_null_decode_takes_the_bases_rule(tmp_path):
 
 
 def test_null_execute_takes_the_bases_rule(tmp_path):
+    from t2vla_jax.bases import with_base_rules
     from t2vla_jax.config import load_config
-    from t2vla_jax.train import resolve_execute
+
+    def resolve_execute(cfg):
+        return with_base_rules(cfg).policy.execute
 
     base = tmp_path / "b"
     os.makedirs(base)
