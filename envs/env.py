@@ -125,6 +125,28 @@ class ManipulationEnv(Env):
         return self._sys
 
     @property
+    def task_arrays(self) -> dict:
+        """The suite's tasks as arrays indexed by task id (``envs.tasks.TaskArrays`` as jnp arrays): plan
+        steps (``plan_skill``, ``plan_a``, ``plan_b``), placement ranges, horizons, evaluation seeds."""
+        return self._task_arrays
+
+    @property
+    def instructions(self) -> jax.Array:
+        """(n_tasks, MAX_TOKENS) int32: each task's tokenised language instruction."""
+        return self._instructions
+
+    @property
+    def movable_qpos_addresses(self) -> np.ndarray:
+        """(n_movable,) the qpos address of each movable object's free joint (position at +0..2, quaternion
+        at +3..6), in ``suite.movables`` order."""
+        return self._free_qadr
+
+    def movable_positions(self, qpos: jax.Array) -> jax.Array:
+        """(..., n_movable, 3) the movable objects' positions in ``qpos`` (..., nq)."""
+        idx = jnp.asarray(self._free_qadr)[:, None] + jnp.arange(3)[None]
+        return qpos[..., idx]
+
+    @property
     def backend(self) -> str:
         return "mjx"
 

@@ -26,7 +26,7 @@ def pick_place_tasks(env) -> list[int]:
     """Indices of the tasks whose first plan step is pick_place."""
     from envs.tasks import SKILLS
 
-    skill = env._task_arrays["plan_skill"]
+    skill = env.task_arrays["plan_skill"]
     return [t for t in range(env.n_tasks) if int(skill[t, 0]) == SKILLS.index("pick_place")]
 
 
@@ -64,8 +64,7 @@ def greedy_episodes(env, policy, params, stats, task_list, n_inits: int):
         state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), tasks.shape[0]), tasks, inits)
         _, rec = rollout(env, policy, params, stats, state, jax.random.PRNGKey(0), n_chunks=n_chunks,
                          greedy=True, record_qpos=True)
-        idx = jnp.asarray(env._free_qadr)[:, None] + jnp.arange(3)[None]
-        return rec, rec["qpos"][:, :, idx]
+        return rec, env.movable_positions(rec["qpos"])
 
     rec, obj = run(params)
     return tasks, rec, obj

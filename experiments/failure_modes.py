@@ -51,7 +51,7 @@ def main(argv=None):
 
     args = parse_base_args(__doc__, argv)
     meta, policy, env, params, stats = load_base(args.base)
-    ta = env._task_arrays
+    ta = env.task_arrays
     movable_of = {e: i for i, e in enumerate(j for j, o in enumerate(env.suite.objects) if o.movable)}
     picks = pick_place_tasks(env)
     if not picks:

@@ -99,7 +99,7 @@ def main(argv=None):
 
     args = parse_base_args(__doc__, argv)
     meta, policy, env, params, stats = load_base(args.base)
-    ta = env._task_arrays
+    ta = env.task_arrays
     multi = [t for t in range(env.n_tasks) if int(ta["plan_skill"][t, 1]) != 0]
     if not multi:
         raise SystemExit(f"suite {meta['suite']!r} has no task with a plan of two or more steps")

@@ -50,7 +50,7 @@ def main(argv=None):
     if not 5 <= args.inits <= 50:
         p.error(f"--inits must be in 5..50 (5-fold cross-validation), got {args.inits}")
     _, policy, env, params, stats = load_base(args.base)
-    ta = env._task_arrays
+    ta = env.task_arrays
     picks = pick_place_tasks(env)
     tasks = jnp.asarray(np.repeat(picks, args.inits), jnp.int32)
     inits = jnp.asarray(np.tile(np.arange(args.inits), len(picks)), jnp.int32)

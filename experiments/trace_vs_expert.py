@@ -60,7 +60,7 @@ def main(argv=None):
     if args.task not in names:
         p.error(f"--task must be one of {names}, got {args.task!r}")
     t = names.index(args.task)
-    a_ent = int(env._task_arrays["plan_a"][t, 0])
+    a_ent = int(env.task_arrays["plan_a"][t, 0])
     horizon = int(env.tasks.horizon[t])
     n = args.inits
     tasks, inits = jnp.full((n,), t, jnp.int32), jnp.arange(n, dtype=jnp.int32)

@@ -46,7 +46,7 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
     k_reset, k_exp, k_loop = jax.random.split(rng, 3)
     state = env.reset_to(k_reset, task_id, -1)
     es = init_expert(k_exp, speed_range)
-    n_plan = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
+    n_plan = jnp.sum(env.task_arrays["plan_skill"][task_id] > 0)
 
     def body(carry, key):
         state, es = carry
@@ -66,7 +66,7 @@ def _episode(env: ManipulationEnv, rng, task_id, n_steps: int, speed_range=SPEED
 def _plan_objects(env: ManipulationEnv, state, es, task_id, n_plan):
     """(2, 3) world positions of the current plan step's objects A and B (A twice when the skill has no
     B); after the plan's last step, those of the last step."""
-    t = env._task_arrays
+    t = env.task_arrays
     s = jnp.clip(jnp.minimum(es.step_idx, n_plan - 1), 0, t["plan_a"].shape[1] - 1)
     a = t["plan_a"][task_id, s]
     b = jnp.where(t["plan_b"][task_id, s] >= 0, t["plan_b"][task_id, s], a)
@@ -131,7 +131,7 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
         "image": np.stack([e["image"] for _, e in eps]).astype(np.uint8),
         **({"wrist_image": np.stack([e["wrist_image"] for _, e in eps]).astype(np.uint8)} if env.wrist_camera else {}),
         "proprio": np.stack([e["proprio"] for _, e in eps]).astype(np.float32),
-        "instruction": np.asarray(env._instructions)[[t for t, _ in eps]].astype(np.int32),
+        "instruction": np.asarray(env.instructions)[[t for t, _ in eps]].astype(np.int32),
         "action": np.stack([e["action"] for _, e in eps]).astype(np.float32),
         "objects": np.stack([e["objects"] for _, e in eps]).astype(np.float32),
         "length": np.asarray([e["length"] for _, e in eps], np.int32),

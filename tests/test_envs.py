@@ -173,12 +173,17 @@ def test_success_of_a_real_state_set_by_hand(goal):
     plate = env.entity_names.index("plate")
     pos, *_ = env.entity_state(data)
     # Put the red cube's free joint on top of the plate: task 0 (red cube on plate) becomes true.
-    qadr = env._free_qadr[[o.name for o in env.suite.movables].index("red_cube")]
+    qadr = env.movable_qpos_addresses[[o.name for o in env.suite.movables].index("red_cube")]
     qpos = data.qpos.at[qadr:qadr + 3].set(pos[plate] + jnp.array([0.0, 0.0, 0.005 + 0.02 + 0.001]))
     from mujoco import mjx
     moved = mjx.kinematics(env.sys, data.replace(qpos=qpos))
     assert bool(env.success(moved, 0)) and not bool(env.success(data, 0))
     assert not bool(env.success(moved, 1))  # another task's predicate stays false
+    # the public accessors read the same state: the cube's position where it was put, one row per task
+    cube = [o.name for o in env.suite.movables].index("red_cube")
+    np.testing.assert_allclose(np.asarray(env.movable_positions(qpos)[cube]), np.asarray(qpos[qadr:qadr + 3]))
+    assert env.movable_positions(jnp.stack([qpos, qpos])).shape == (2, len(env.suite.movables), 3)
+    assert env.instructions.shape[0] == env.n_tasks == env.task_arrays["horizon"].shape[0]
 
 
 @pytest.fixture(scope="module")

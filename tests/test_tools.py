@@ -386,7 +386,7 @@ def test_plan_progress_pairs_steps_with_clauses_and_flags_an_undone_step():
     from experiments import plan_progress
 
     env, _ = make_suite("long", image_size=8, camera_enabled=False)
-    ta = env._task_arrays
+    ta = env.task_arrays
     names = [t.name for t in env.suite.tasks]
     t = names.index("red_on_plate_press_button")
     clauses = plan_progress.plan_clauses(ta, t)
