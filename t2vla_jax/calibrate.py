@@ -12,7 +12,8 @@ else the one closest to it. (This selects the budget on the evaluation states, w
 the base" means here; the T²VLA runs that start from a base never see success.) Every kept base is saved
 with ``bases.save`` under ``OUT/<suite>_<regime>`` with its evaluation table and the whole
 success-vs-steps curve in ``calibration.json``; ``OUT/bases.json`` indexes every base in ``OUT``. Several
-suites at once on one GPU: ``scripts/gpu/calibrate_suites.sh``.
+suites at once on one GPU: ``scripts/gpu/calibrate_suites.sh``. Each shipped base's options are a recipe file:
+``python -m t2vla_jax.calibrate --recipe configs/bases/goal_discrete_full.yaml --out DIR``.
 """
 
 from __future__ import annotations
@@ -196,9 +197,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def main(argv=None):
+def _read_recipe(path: str, parser) -> dict:
+    """A recipe file's options (``configs/bases/*.yaml``: the calibrate options of one base, by their
+    argument names with underscores), checked against the parser's before anything runs."""
+    import yaml
+
+    try:
+        with open(path) as f:
+            recipe = yaml.safe_load(f) or {}
+    except OSError as e:
+        parser.error(f"--recipe: cannot read {path!r} ({e.strerror})")
+    if not isinstance(recipe, dict):
+        parser.error(f"--recipe: {path!r} must be a mapping of option: value")
+    allowed = {a.dest for a in parser._actions} - {"help", "recipe"}
+    unknown = sorted(set(recipe) - allowed)
+    if unknown:
+        parser.error(f"--recipe {path}: unknown option(s) {unknown}; the options are {sorted(allowed)}")
+    return recipe
+
+
+def parse_args(argv=None):
+    """calibrate's options: ``--recipe FILE`` sets them from a file, and options on the command line
+    override it."""
     from envs.tasks import SUITES, load_suite
-    from t2vla_jax.bases import write_index
     from t2vla_jax.config import POLICY_SIZES, PolicyConfig
     from t2vla_jax.demos import OBJECT_FRAMES
     from t2vla_jax.policies.discrete import DECODE_RULES
@@ -251,6 +272,19 @@ def main(argv=None):
                         "transformer action expert attending to every backbone token")
     p.add_argument("--tag", default="", help="suffix of the base folders (OUT/<suite>_<regime><tag>)")
     p.add_argument("--budget-s", type=float, default=1e9, help="stop starting new work after this many seconds")
+    p.add_argument("--recipe", default=None, metavar="FILE",
+                   help="a YAML file of these options (configs/bases/<base>.yaml: each shipped base's recipe); "
+                        "options given on the command line override it")
+    first, _ = p.parse_known_args(argv)
+    if first.recipe:
+        recipe = _read_recipe(first.recipe, p)
+        p.set_defaults(**recipe)
+        for action in p._actions:  # a recipe's values pass the same choices as the command line's
+            value = recipe.get(action.dest)
+            if action.choices is not None and value is not None:
+                bad = [v for v in (value if isinstance(value, list) else [value]) if v not in action.choices]
+                if bad:
+                    p.error(f"--recipe {first.recipe}: {action.dest}: {bad} not in {list(action.choices)}")
     args = p.parse_args(argv)
     if not 8 <= args.image_size <= 256:
         p.error(f"--image-size must be in 8..256 pixels, got {args.image_size}")
@@ -267,6 +301,13 @@ def main(argv=None):
         bad = [t for t in args.tasks if t not in names]
         if bad:
             p.error(f"--tasks: {', '.join(bad)} not in the {suite!r} suite, whose tasks are {', '.join(names)}")
+    return args
+
+
+def main(argv=None):
+    from t2vla_jax.bases import write_index
+
+    args = parse_args(argv)
     # the log goes into --out: it is opened only once every argument has passed
     os.makedirs(args.out, exist_ok=True)
     deadline = time.time() + args.budget_s

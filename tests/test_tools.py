@@ -1,6 +1,7 @@
 """The calibration's selection rules and index, and the run-comparison script (no compilation)."""
 
 import functools
+import glob
 import json
 import os
 import subprocess
@@ -477,3 +478,46 @@ def test_plots_leave_the_matplotlib_backend_alone(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip().splitlines()[-1] == "svg"
     assert (tmp_path / "loss.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("base", sorted(os.path.basename(os.path.dirname(p)) for p in glob.glob(os.path.join(ROOT, "bases", "*", "policy.json"))))
+def test_every_shipped_base_has_a_recipe_that_matches_what_it_recorded(base):
+    """configs/bases/<base>.yaml read by calibrate's own parser gives the settings the base's policy.json
+    records (those it records; older bases do not record every one)."""
+    from t2vla_jax import bases
+    from t2vla_jax.calibrate import REGIMES, parse_args
+
+    path = os.path.join(ROOT, "configs", "bases", f"{base}.yaml")
+    assert os.path.exists(path), f"no recipe for bases/{base}"
+    args = parse_args(["--recipe", path])
+    meta = bases.read_meta(os.path.join(ROOT, "bases", base))
+    with open(os.path.join(ROOT, "bases", base, "calibration.json")) as f:
+        calib = json.load(f)
+    regime = meta["regime"]
+    assert args.suites == [meta["suite"]] and args.regimes == [regime]
+    per_task = REGIMES[regime]["per_task"] or args.fewshot
+    assert (per_task if regime != "discrete_full" else args.full_demos) == meta["demos"]["per_task"]
+    pol, sft, demos = bases.policy_settings(meta), meta["sft"], meta["demos"]
+    assert (args.size, args.keypoints, args.object_aux) == (pol["size"], pol["keypoints"], pol["object_aux"])
+    assert args.image_size == meta.get("image_size", bases.LEGACY["image_size"])
+    assert args.wrist_camera == bool(meta.get("wrist_camera", bases.LEGACY["wrist_camera"]))
+    assert args.seed == demos["seed"] and [args.speed_min, args.speed_max] == demos.get("speed_range", bases.LEGACY["speed_range"])
+    assert (args.lr, args.batch_size) == (sft["lr"], sft["batch_size"])
+    assert args.ema_decay == sft.get("ema_decay", 0.0) and args.augment_px == sft.get("augment_px", bases.LEGACY["augment_px"])
+    if sft.get("schedule_steps") is not None:
+        assert args.max_steps == sft["schedule_steps"]
+    assert sft["steps"] <= args.max_steps and sft["steps"] % args.eval_every == 0  # the kept step was evaluated
+    if pol["kind"] == "discrete" and "decode_reevaluation" not in calib:  # else set-rule chose it afterwards
+        assert bases.recorded_rules(meta)["decode"] in args.decode
+
+
+def test_a_recipe_with_an_unknown_option_or_value_is_refused(tmp_path):
+    bad = tmp_path / "r.yaml"
+    bad.write_text("suites: [spatial]\nlearning_rate: 0.1\n")
+    res = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", "--recipe", str(bad)], capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    assert res.returncode == 2 and "unknown option(s) ['learning_rate']" in res.stderr and "'lr'" in res.stderr
+    bad.write_text("suites: [mars]\n")
+    res = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", "--recipe", str(bad)], capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    assert res.returncode == 2 and "suites: ['mars'] not in" in res.stderr

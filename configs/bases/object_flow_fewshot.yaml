@@ -1,0 +1,7 @@
+# bases/object_flow_fewshot: its recipe for python -m t2vla_jax.calibrate --recipe configs/bases/object_flow_fewshot.yaml --out DIR
+# (the shipped base: H100, 2026-12-13, 20c456f; docs/RESULTS.md, "Each base's recipe and rule").
+# Options not named take calibrate's defaults (python -m t2vla_jax.calibrate --help).
+suites: [object]
+regimes: [flow_fewshot]
+max_steps: 1500
+eval_every: 100
