@@ -141,6 +141,11 @@ class ManipulationEnv(Env):
         at +3..6), in ``suite.movables`` order."""
         return self._free_qadr
 
+    @property
+    def entity_half_sizes(self) -> np.ndarray:
+        """(n_entities, 3) each entity's half extents (x, y, height), in ``entity_names`` order."""
+        return self._ent_half
+
     def movable_positions(self, qpos: jax.Array) -> jax.Array:
         """(..., n_movable, 3) the movable objects' positions in ``qpos`` (..., nq)."""
         idx = jnp.asarray(self._free_qadr)[:, None] + jnp.arange(3)[None]

@@ -83,14 +83,14 @@ def _phases(targets, grips, tols, min_t, max_t, extra=None, pace=None) -> _Phase
 
 def _skill_phases(env: ManipulationEnv, data, task_id, es: ExpertState, ee):
     """Waypoints of the current skill's phases, from the current state."""
-    t = env._task_arrays
+    t = env.task_arrays
     s_idx = jnp.minimum(es.step_idx, t["plan_skill"].shape[1] - 1)
     skill = t["plan_skill"][task_id, s_idx]
     a = t["plan_a"][task_id, s_idx]
     b = jnp.maximum(t["plan_b"][task_id, s_idx], 0)
     param = t["plan_param"][task_id, s_idx]
     pos, yaw, floor, joint_q = env.entity_state(data)
-    half = jnp.asarray(env._ent_half)
+    half = jnp.asarray(env.entity_half_sizes)
     pa, ha, pb, hb = pos[a], half[a], pos[b], half[b]
     dw = es.dwell.astype(jnp.float32)
     inf = jnp.inf
@@ -168,7 +168,7 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
     """(action (7,), next ExpertState) for one env; vmap it over a batch."""
     data = state.pipeline_state
     task_id = state.info["task_id"]
-    n_steps = jnp.sum(env._task_arrays["plan_skill"][task_id] > 0)
+    n_steps = jnp.sum(env.task_arrays["plan_skill"][task_id] > 0)
     active = es.step_idx < n_steps
     ee, ee_yaw, _ = env.ee_pose(data)
     _, ph, yaw_now_goal = _skill_phases(env, data, task_id, es, ee)

@@ -96,7 +96,7 @@ def _backbone_features(policy, params, obs):
     net builds its backbone inline, so its output is captured as an intermediate."""
     from t2vla_jax.policies.backbone import Backbone
 
-    net = policy._net
+    net = policy.network
     if hasattr(net, "encode"):
         return net.apply(params, obs, method=net.encode)
     _, state = net.apply(params, obs, capture_intermediates=lambda m, _: isinstance(m, Backbone))

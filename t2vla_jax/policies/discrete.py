@@ -146,6 +146,11 @@ class DiscretePolicy:
     def _gripper_tokens(self):
         return jnp.asarray([i % self.action_dim == self.gripper_dim for i in self._scored_index()])
 
+    @property
+    def network(self):
+        """The Flax module behind the policy (for tools that inspect its features)."""
+        return self._net
+
     def init(self, rng, obs_spec):
         # one jit: run eagerly, every initializer of a distinct shape compiles on its own (~10 s on CPU)
         return jax.jit(self._net.init)(rng, dummy_obs(obs_spec))

@@ -172,6 +172,11 @@ class FlowPolicy:
             jnp.isin(jnp.arange(self.action_dim), jnp.asarray(self.acted_dims))
         return (jnp.arange(self.horizon) < self.executed)[:, None] & dims[None]
 
+    @property
+    def network(self):
+        """The Flax module behind the policy (for tools that inspect its features)."""
+        return self._net
+
     def init(self, rng, obs_spec):
         obs = dummy_obs(obs_spec)
         # one jit: run eagerly, every initializer of a distinct shape compiles on its own (~10 s on CPU)
