@@ -1,4 +1,4 @@
-"""What the diagnosis scripts share: a shipped base loaded as (meta, policy, env, params, stats), the
+"""What the diagnosis scripts share (a base itself loads with ``t2vla_jax.bases.load_standalone``): the
 tasks whose first plan step is pick_place, and one rule for "the gripper came down to an object"."""
 
 # An object counts as lifted when raised this far; the gripper "reached" it when its origin came within
@@ -13,13 +13,6 @@ def low_xy_distance(ee, obj):
 
     xy = np.linalg.norm(ee[:, :2] - obj[:, :2], axis=-1)
     return np.where((ee[:, 2] - obj[:, 2]) <= REACH_Z_M, xy, np.inf)
-
-
-def load_base(path: str, decode: str | None = None):
-    """A policy folder with the env it was evaluated in (``t2vla_jax.bases.load_standalone``)."""
-    from t2vla_jax.bases import load_standalone
-
-    return load_standalone(path, decode)
 
 
 def pick_place_tasks(env) -> list[int]:

@@ -21,8 +21,9 @@ import os
 import time
 
 import t2vla_jax  # noqa: F401  (JAX set-up first)
-from experiments.base_loading import (LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance,
-                           parse_base_args, pick_place_tasks)
+from experiments.base_loading import (LIFT_M, REACH_XY_M, greedy_episodes, low_xy_distance,
+                                      parse_base_args, pick_place_tasks)
+from t2vla_jax.bases import load_standalone as load_base
 
 OUTCOMES = ("success", "lifted", "wrong object", "reached", "not reached")
 

@@ -23,7 +23,7 @@ def measure(path: str, inits: int) -> dict:
     import numpy as np
 
     from envs.tasks import STATE_SET_OFFSETS
-    from experiments.base_loading import load_base
+    from t2vla_jax.bases import load_standalone as load_base
     from t2vla_jax import evaluate
 
     meta, policy, env, params, stats = load_base(path)

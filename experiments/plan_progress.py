@@ -26,7 +26,8 @@ import os
 import time
 
 import t2vla_jax  # noqa: F401  (JAX set-up first)
-from experiments.base_loading import LIFT_M, REACH_XY_M, greedy_episodes, load_base, low_xy_distance, parse_base_args
+from experiments.base_loading import LIFT_M, REACH_XY_M, greedy_episodes, low_xy_distance, parse_base_args
+from t2vla_jax.bases import load_standalone as load_base
 
 NEAR_MISS_MM = 50.0
 

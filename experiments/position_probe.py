@@ -18,7 +18,8 @@ import json
 import os
 
 import t2vla_jax  # noqa: F401  (JAX set-up first)
-from experiments.base_loading import load_base, pick_place_tasks
+from experiments.base_loading import pick_place_tasks
+from t2vla_jax.bases import load_standalone as load_base
 
 
 def ridge_cv_r2(x, y, alpha=1.0, folds=5):

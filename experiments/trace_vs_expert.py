@@ -18,7 +18,7 @@ import sys
 import time
 
 import t2vla_jax  # noqa: F401  (JAX set-up first)
-from experiments.base_loading import load_base
+from t2vla_jax.bases import load_standalone as load_base
 
 
 def landing(ee, land_z):

@@ -144,6 +144,7 @@ def with_base_rules(cfg):
 def index_entry(meta: dict, overall: dict, calib: dict) -> dict:
     """One base's row of ``bases.json``, read back from its folder's files."""
     pol, sft, demos = meta["policy"], meta.get("sft", {}), meta["demos"]
+    rules = recorded_rules(meta)
     return {"steps": calib["chosen_steps"], "success": overall["rate"], "ci95": overall["ci95"],
             "schedule_steps": sft.get("schedule_steps"),  # null: made before it was recorded
             "per_task": demos["per_task"], "size": pol.get("size"),
@@ -154,8 +155,8 @@ def index_entry(meta: dict, overall: dict, calib: dict) -> dict:
             "wrist_camera": meta.get("wrist_camera", LEGACY["wrist_camera"]),
             "augment_px": sft.get("augment_px", LEGACY["augment_px"]),
             "speed_range": demos.get("speed_range", LEGACY["speed_range"]), "band": calib["band"],
-            "decode": recorded_rules(meta)["decode"] if pol["kind"] == "discrete" else None,
-            "execute": recorded_rules(meta)["execute"],
+            "decode": rules["decode"] if pol["kind"] == "discrete" else None,
+            "execute": rules["execute"],
             "stopped": calib.get("stopped"),  # why SFT stopped (band, budget, schedule)
             "curve": calib["curve"]}
 

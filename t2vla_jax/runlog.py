@@ -177,12 +177,11 @@ class TTRLRecord:
         self.log.close()
 
     def finish(self, evals: list[dict]) -> tuple[dict, float]:
-        """The learning curves, the scatter's plot and ``result.json``; returns (result, r)."""
+        """The learning curves, the scatter's plot and ``result.json`` (after ``close``); returns (result, r)."""
         import numpy as np
 
         from t2vla_jax import plots
 
-        self.close()
         plots.learning_curves(self.rows, evals, os.path.join(self.plot_dir, "learning_curves.png"))
         r = float("nan")
         if self.scatter["confidence"]:

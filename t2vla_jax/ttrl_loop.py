@@ -43,7 +43,8 @@ def train_loop(epoch_fn, state, start: int, epochs: int, callbacks=()):
 
 @dataclasses.dataclass
 class Programs:
-    """What the stage runs: the policy, the base's parameters and statistics, the trainer and evaluators."""
+    """What the stage runs: the policy, the base's parameters and statistics, the trainer and evaluators;
+    ``ahead`` is the ``precompile.Prepared`` they come from, or None when built here."""
 
     policy: object
     params: object
@@ -51,6 +52,7 @@ class Programs:
     trainer: object
     evaluator: object
     sampler: object | None
+    ahead: object | None = None
 
 
 def build_programs(cfg, env, prepared=None) -> Programs:
@@ -65,7 +67,7 @@ def build_programs(cfg, env, prepared=None) -> Programs:
     params, stats, _ = bases.load(cfg, policy)
     if prepared is not None and prepared.matches(stats):
         reports.mark_compiled(prepared.evaluator)
-        return Programs(policy, params, stats, prepared.trainer, prepared.evaluator, prepared.sampler)
+        return Programs(policy, params, stats, prepared.trainer, prepared.evaluator, prepared.sampler, prepared)
     mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
     evaluator, sampler = evaluate.run_evaluators(cfg, env, policy, stats)
     return Programs(policy, params, stats, ttrl.Trainer(cfg, env, policy, stats, mesh=mesh), evaluator, sampler)
@@ -82,8 +84,7 @@ def run_ttrl(cfg, prepared=None):
         say("[ttrl] WARNING: ttrl.horizon=first_success cuts every rollout at the env's first success: the "
             "self-reward then reads success (a leak, for measuring the paper-literal setup only)")
     p = build_programs(cfg, env, prepared)
-    if p.trainer is not getattr(prepared, "trainer", None):
-        prepared = None
+    prepared = p.ahead
     state = p.trainer.init_state(p.params, cfg.seed)
     ckpts = TrainCheckpoints(rundir.checkpoints_dir(cfg), keep=cfg.ttrl.keep_checkpoints, warn=say)
     host = {"evals": []}
