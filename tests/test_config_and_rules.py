@@ -224,3 +224,43 @@ def test_execute_out_of_range_is_refused_with_the_allowed_range(execute):
     with pytest.raises(ValueError, match=r"1\.\.8"):
         check_execute(execute, 8)
     assert check_execute(None, 8) == 8 and check_execute(3, 8) == 3
+
+
+def test_shorter_execution_replans_after_execute_actions():
+    """``execute=4`` runs the first 4 actions of each greedy chunk, then asks the policy again. A stub
+    policy that always proposes the same ramp of 8 actions makes it visible: steps 4-7 repeat the ramp's
+    first 4 actions instead of its last 4, and 2 chunks make 8 recorded steps; the stub env, a point that
+    moves by each action's first three dimensions, shows that exactly those actions were executed. (The
+    rollout's chunking does not depend on the physics; the MJX rollouts are tested in test_pipeline.py.)"""
+    import types
+
+    import jax
+    from brax.envs.base import State
+
+    from t2vla_jax.rollout import rollout
+
+    class PointEnv:  # what rollout reads of an env: step, observe, ee_pose, and a brax State
+        def step(self, s, a, observe=True):
+            pos = s.pipeline_state + a[:3]
+            return s.replace(pipeline_state=pos, info=dict(s.info, success=pos[0] > 100.0))
+
+        def observe(self, pos, task_id):
+            return {"proprio": jnp.concatenate([pos, pos])}
+
+        def ee_pose(self, pos):
+            return pos, None, jnp.float32(0.0)
+
+    env = PointEnv()
+    stats = ActionStats.from_actions(np.random.default_rng(0).uniform(-1, 1, (64, 7)))
+    ramp = jnp.linspace(-0.8, 0.8, 8)[:, None] * jnp.ones((8, 7))
+    stub = types.SimpleNamespace(horizon=8, greedy=lambda params, obs: jnp.broadcast_to(ramp, (obs["proprio"].shape[0], 8, 7)))
+    pos = jnp.zeros((2, 3))
+    state = State(pipeline_state=pos, obs={"proprio": jnp.zeros((2, 6))}, reward=jnp.zeros(2), done=jnp.zeros(2),
+                  info={"task_id": jnp.zeros(2, jnp.int32), "success": jnp.zeros(2, bool)})
+    final, short = jax.jit(lambda s: rollout(env, stub, None, stats, s, jax.random.PRNGKey(0), n_chunks=2,
+                                             greedy=True, execute=4))(state)
+    assert short["action"].shape == (2, 8, 7)
+    assert short["success"].shape == (2, 8) and short["motion"].shape == (2, 2)
+    np.testing.assert_allclose(np.asarray(short["action"][0]), np.asarray(jnp.concatenate([ramp[:4], ramp[:4]])))
+    executed = stats.denormalize(jnp.concatenate([ramp[:4], ramp[:4]]))[:, :3].sum(0)
+    np.testing.assert_allclose(np.asarray(final.pipeline_state[0]), np.asarray(executed), rtol=1e-5, atol=1e-5)

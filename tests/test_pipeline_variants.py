@@ -1,4 +1,4 @@
-"""The T²VLA epoch's variants and modes on tiny CPU shapes: executing part of each chunk, the self-reward
+"""The T²VLA epoch's variants and modes on tiny CPU shapes: executing half of each chunk, the self-reward
 switches' no-leak test, the oracle, one update's direction, the diagnosis probe. They build their own
 trainers, so they live apart from test_pipeline.py (which shares one trainer across its tests) and run on
 the other test worker; the tiny suite, demonstrations and base come from there.
@@ -17,27 +17,6 @@ from test_pipeline import (STEPS, TASKS, _assert_record_blind_to_success, _leave
                            base, data, env, tiny_overrides)
 
 
-def test_shorter_execution_replans_after_execute_actions(env, base):
-    """``execute=4`` runs the first 4 actions of each greedy chunk, then asks the policy again. A stub
-    policy that always proposes the same ramp of 8 actions makes it visible: steps 4-7 repeat the ramp's
-    first 4 actions instead of its last 4, and 2 chunks make 8 recorded steps. (One compiled rollout: the
-    default, all 8 executed, is what every other rollout test runs.)"""
-    import types
-
-    from t2vla_jax.rollout import rollout
-
-    _, _, _, stats = base
-    ramp = jnp.linspace(-0.8, 0.8, 8)[:, None] * jnp.ones((8, 7))
-    stub = types.SimpleNamespace(horizon=8, greedy=lambda params, obs: jnp.broadcast_to(ramp, (obs["proprio"].shape[0], 8, 7)))
-    tasks, inits = jnp.array([0, 1], jnp.int32), jnp.array([0, 1], jnp.int32)
-    state = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), 2), tasks, inits)
-    short = jax.jit(lambda s: rollout(env, stub, None, stats, s, jax.random.PRNGKey(0), n_chunks=2, greedy=True,
-                                      execute=4)[1])(state)
-    assert short["action"].shape == (2, 8, 7)
-    assert short["success"].shape == (2, 8) and short["motion"].shape == (2, 2)
-    np.testing.assert_allclose(np.asarray(short["action"][0]), np.asarray(jnp.concatenate([ramp[:4], ramp[:4]])))
-
-
 def test_epoch_executing_half_of_each_chunk(env, base):
     """``policy.execute: 4`` (a base calibrated with ``--execute 4``): the trainer re-plans every 4 actions,
     so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is one of a call's executed
@@ -49,7 +28,7 @@ def test_epoch_executing_half_of_each_chunk(env, base):
     tr = ttrl.Trainer(cfg, env, dataclasses.replace(policy, execute=4), stats)
     state = tr.init_state(params, 0)
     assert (tr.chunk, tr.n_chunks) == (4, 4)
-    rec = jax.jit(tr.rollout_phase)(state)
+    rec = jax.eval_shape(tr.rollout_phase, state)  # shapes only: the epoch below compiles the rollout
     scored = 4 * len(tr.policy.acted_dims)  # the 4 executed actions' tokens of the dimensions the env acts on
     assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, scored) and rec["kl"].shape == (4, 4)
     new, m, ex = tr.epoch(state, 0)
@@ -98,12 +77,18 @@ def test_oracle_mode_reads_success(env, base):
     for out in outs:
         assert not np.array_equal(np.asarray(out[2]["reward"]), np.asarray(ref[2]["reward"]))
     # corrupted per step, success comes early in every rollout (a constant reward, no advantage); so the
-    # advantage's dependence on success is shown with one success per group set by hand
-    rec = jax.jit(tr.rollout_phase)(state)
+    # advantage's dependence on success is shown with one success per group set by hand, on a record of
+    # the rollout phase's structure (jax.eval_shape: the rollout is not compiled again) whose rollouts all
+    # run their full horizon
+    rec = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(tr.rollout_phase, state))
+    rec.update(valid=jnp.ones_like(rec["valid"]), n_valid=jnp.full_like(rec["n_valid"], tr.n_chunks),
+               limit=jnp.full_like(rec["limit"], tr.n_chunks), group_ids=jnp.repeat(jnp.arange(2), 4),
+               task_ids=jnp.repeat(jnp.arange(2), 4))
     success = jnp.zeros_like(rec["success"]).at[::4].set(True)
-    _, scores, _ = tr.scoring_phase(state, dict(rec, success=success))
+    score = jax.jit(tr.scoring_phase)  # one compile for both calls
+    _, scores, _ = score(state, dict(rec, success=success))
     assert float(jnp.abs(scores.advantage).max()) > 0
-    _, none, _ = tr.scoring_phase(state, dict(rec, success=jnp.zeros_like(rec["success"])))
+    _, none, _ = score(state, dict(rec, success=jnp.zeros_like(rec["success"])))
     assert float(jnp.abs(none.advantage).max()) == 0
 
 
