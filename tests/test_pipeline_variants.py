@@ -13,7 +13,7 @@ import t2vla_jax  # noqa: F401
 from t2vla_jax import ttrl
 from t2vla_jax.config import load_config
 from t2vla_jax.policies import make_policy
-from test_pipeline import (STEPS, TASKS, _assert_record_blind_to_success, _leaves_equal, _obs_spec,  # noqa: F401
+from test_pipeline import (STEPS, _assert_record_blind_to_success, _leaves_equal, _obs_spec,  # noqa: F401
                            base, data, env, tiny_overrides)
 
 
