@@ -152,6 +152,9 @@ class TTRLConfig:
     token_mask: str = "acted"
     gripper_sign: bool = True  # discrete policy: score the gripper token as its sign, all the env reads
     kl_coef: float = 0.0  # beta of Eq. 12 (KL penalty to the SFT policy)
+    # KL(pi_theta || pi_SFT) per scored token added to the update's loss (veRL's use_kl_loss): its gradient
+    # pulls every token toward the SFT policy, where Eq. 12's penalty only reweights whole rollouts
+    kl_loss_coef: float = 0.0
     kl_target: float = 0.04  # adaptive_kl: target KL per token
     kl_horizon: float = 10000.0  # adaptive_kl: adaptation horizon in rollouts
     adaptive_kl: bool = False  # adapt beta toward kl_target
@@ -470,6 +473,7 @@ def validate(cfg: Config) -> Config:
     if n % t.minibatches:
         raise ConfigError(f"ttrl.minibatches must divide ttrl.groups * ttrl.group_size = {n}, got {t.minibatches}")
     _float("ttrl.kl_coef", t.kl_coef, 0)
+    _float("ttrl.kl_loss_coef", t.kl_loss_coef, 0)
     _float("ttrl.kl_target", t.kl_target, 0, open_lo=True)
     _float("ttrl.kl_horizon", t.kl_horizon, 0, open_lo=True)
     _bool("ttrl.adaptive_kl", t.adaptive_kl)

@@ -326,7 +326,13 @@ class Trainer:
                                          loss_agg=t.loss_agg)
             ent = policy.entropy(params, obs, aux).reshape(mb, -1)
             entropy = jnp.sum(jnp.where(mask, ent, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
-            return pg - t.entropy_coef * entropy, {"pg_loss": pg, "entropy": entropy, **diag}
+            loss, extra = pg - t.entropy_coef * entropy, {}
+            if t.kl_loss_coef > 0:  # a static switch: the default program has no second forward pass
+                kl_tok = policy.kl(params, state.ref_params, obs, aux).reshape(mb, -1)
+                kl_mask = jnp.repeat(chunk_mask[idx], kl_tok.shape[1] // c, axis=1)
+                kl_loss = jnp.sum(jnp.where(kl_mask, kl_tok, 0.0)) / jnp.maximum(jnp.sum(kl_mask), 1)
+                loss, extra = loss + t.kl_loss_coef * kl_loss, {"kl_loss": kl_loss}
+            return loss, {"pg_loss": pg, "entropy": entropy, **extra, **diag}
 
         def step(carry, idx):
             params, opt_state = carry

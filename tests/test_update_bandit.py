@@ -123,3 +123,42 @@ def test_acted_mask_leaves_ignored_dimensions_out_of_the_gradient(env):
     g = jax.jacrev(lambda lg: tr.policy._token_logp(jax.nn.log_softmax(lg, -1), aux.tokens).sum())(
         policy.logits(params, flat))
     assert float(jnp.abs(g[:, 3::7]).max()) == 0.0 and float(jnp.abs(g[:, 0::7]).max()) > 0.0
+
+
+@pytest.mark.parametrize("kind", ["discrete", "flow"])
+def test_kl_loss_pulls_the_policy_back_to_the_sft_policy(env, kind):
+    """``ttrl.kl_loss_coef``: with every advantage 0 the update's only gradient is the KL to the SFT
+    policy, so updates from parameters moved away from it must lower that KL (a flipped sign raises it);
+    without the term the same updates leave the parameters as they are."""
+    def run(kl_loss_coef):
+        cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", "policy.kind=" + kind,
+                                 "ttrl.lr=3e-3", "ttrl.entropy_coef=0", "ttrl.minibatches=2", "ttrl.groups=2",
+                                 "ttrl.group_size=4", f"ttrl.kl_loss_coef={kl_loss_coef}"])
+        policy = make_policy(cfg.policy)
+        obs_spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
+        ref = policy.init(jax.random.PRNGKey(0), obs_spec)
+        tr = ttrl.Trainer(cfg, env, policy, _stats())
+        leaves, tree = jax.tree_util.tree_flatten(ref)
+        keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
+        moved = tree.unflatten([x + 0.05 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+        state = tr.init_state(ref, 0).replace(params=moved)  # ref_params stay the SFT policy's
+        obs = _obs(2)
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
+        _, aux = jax.jit(tr.policy.sample)(moved, flat, jax.random.PRNGKey(0), 1.0)
+        rec = {"obs": obs, "aux": jax.tree_util.tree_map(lambda x: x.reshape((N, C) + x.shape[1:]), aux),
+               "log_prob": aux.log_prob.reshape(N, C, -1)}
+        kl = jax.jit(lambda p: jnp.mean(tr.policy.kl(p, ref, flat, aux)))
+        update = jax.jit(tr.update_phase)
+        before = float(kl(state.params))
+        for _ in range(5):
+            params, opt_state, diag = update(state, rec, jnp.ones((N, C), bool), jnp.zeros(N))
+            state = state.replace(params=params, opt_state=opt_state)
+        return before, float(kl(state.params)), state.params, moved, diag
+
+    b, a, _, _, diag = run(1.0)
+    assert b > 0 and a < 0.8 * b, (b, a)
+    assert float(diag["kl_loss"]) > 0
+    _, _, params, moved, diag0 = run(0.0)
+    assert "kl_loss" not in diag0
+    assert all(np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(moved)))
