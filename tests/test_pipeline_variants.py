@@ -82,8 +82,8 @@ def test_oracle_mode_reads_success(env, base):
     # run their full horizon
     rec = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(tr.rollout_phase, state))
     rec.update(valid=jnp.ones_like(rec["valid"]), n_valid=jnp.full_like(rec["n_valid"], tr.n_chunks),
-               limit=jnp.full_like(rec["limit"], tr.n_chunks), group_ids=jnp.repeat(jnp.arange(2), 4),
-               task_ids=jnp.repeat(jnp.arange(2), 4))
+               limit=jnp.full_like(rec["limit"], tr.n_chunks), group_ids=jnp.repeat(jnp.arange(tr.t.groups), tr.t.group_size),
+               task_ids=jnp.repeat(jnp.arange(tr.t.groups) % env.n_tasks, tr.t.group_size))
     success = jnp.zeros_like(rec["success"]).at[::4].set(True)
     score = jax.jit(tr.scoring_phase)  # one compile for both calls
     _, scores, _ = score(state, dict(rec, success=success))

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import t2vla_jax  # noqa: F401
-from envs.env import make_suite
+from envs.env import make_suite, observation_spec
 from t2vla_jax import ttrl
 from t2vla_jax.actions import ActionStats
 from t2vla_jax.config import load_config
@@ -54,8 +54,7 @@ def _bandit(env, kind, levers, sign, iters):
              "ttrl.temperature=1.0", *LEVERS[levers]]
     cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", *extra])
     policy = make_policy(cfg.policy)
-    obs_spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
-    params = policy.init(jax.random.PRNGKey(0), obs_spec)
+    params = policy.init(jax.random.PRNGKey(0), observation_spec(32))
     tr = ttrl.Trainer(cfg, env, policy, _stats())
     state = tr.init_state(params, 0)
     obs = _obs(0)
@@ -106,8 +105,7 @@ def test_acted_mask_leaves_ignored_dimensions_out_of_the_gradient(env):
     policy = make_policy(cfg.policy)
     tr = ttrl.Trainer(cfg, env, policy, _stats())
     assert tr.policy.acted_dims == (0, 1, 2, 5, 6) and tr.policy.gripper_sign
-    obs_spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
-    params = policy.init(jax.random.PRNGKey(0), obs_spec)
+    params = policy.init(jax.random.PRNGKey(0), observation_spec(32))
     flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), _obs(1))
     _, aux = tr.policy.sample(params, flat, jax.random.PRNGKey(0), 1.0)
     assert aux.log_prob.shape == (N * C, 8 * 5)
@@ -135,8 +133,7 @@ def test_kl_loss_pulls_the_policy_back_to_the_sft_policy(env, kind):
                                  "ttrl.lr=3e-3", "ttrl.entropy_coef=0", "ttrl.minibatches=2", "ttrl.groups=2",
                                  "ttrl.group_size=4", f"ttrl.kl_loss_coef={kl_loss_coef}"])
         policy = make_policy(cfg.policy)
-        obs_spec = {"image": ((32, 32, 3), jnp.uint8), "proprio": ((6,), jnp.float32), "instruction": ((20,), jnp.int32)}
-        ref = policy.init(jax.random.PRNGKey(0), obs_spec)
+        ref = policy.init(jax.random.PRNGKey(0), observation_spec(32))
         tr = ttrl.Trainer(cfg, env, policy, _stats())
         leaves, tree = jax.tree_util.tree_flatten(ref)
         keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
