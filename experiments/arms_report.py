@@ -8,6 +8,12 @@ run: greedy and sampled success (with Wilson 95% intervals) at each evaluation, 
 (train-rollout success, clip fraction, approximate KL, entropy, reward); for every arm: the mean over
 seeds at the last evaluation and how many seeds' intervals lie wholly above the base's. One figure per
 suite (arms side by side), a Markdown table on stdout, everything as JSON.
+
+Every evaluation writes its per-episode outcomes, and the arms of one seed meet the same fixed states, so
+arms compare in pairs, episode by episode: ``--paired-against ARM`` adds, for every other arm, the greedy
+difference to ARM at the last evaluation (and to the base, epoch 0), per seed and as the mean over seeds,
+with a paired bootstrap 95% interval (seeds resampled, then episodes within each seed, one draw shared by
+both arms). Pairing cancels the states' difficulty; resampling seeds keeps the spread between seeds.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ def load_run(folder: str) -> dict | None:
         with open(path) as f:
             s = json.load(f)
         e = {"epoch": int(re.findall(r"epoch_(\d+)", path)[-1]), "greedy": s["overall"]["rate"],
-             "greedy_ci95": s["overall"]["ci95"], "episodes": s["overall"]["episodes"], "states": s.get("states")}
+             "greedy_ci95": s["overall"]["ci95"], "episodes": s["overall"]["episodes"], "states": s.get("states"),
+             "outcomes": s.get("episodes")}
         if "sampled" in s:
             e.update(sampled=s["sampled"]["overall"]["rate"], sampled_ci95=s["sampled"]["overall"]["ci95"])
         evals.append(e)
@@ -82,6 +89,73 @@ def summarize(runs: dict) -> dict:
     return arms
 
 
+def _outcomes(evaluation: dict):
+    import numpy as np
+
+    bits = evaluation.get("outcomes")
+    return None if bits is None else np.array([c == "1" for c in bits], dtype=float)
+
+
+def paired_difference(pairs: list, n_boot: int = 4000, seed: int = 0) -> dict:
+    """Mean of (a - b) over the episodes of every (a, b) pair of outcome vectors (one pair per seed), with a
+    two-level paired bootstrap 95% interval: seeds are resampled, then each drawn seed's episodes, with one
+    index draw shared by a and b. Resampling the seeds keeps their spread (often the larger one) in the
+    interval; with one seed it is the episodes' interval alone."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    diffs = [a - b for a, b in pairs]
+    point = float(np.mean([d.mean() for d in diffs]))
+    boot = np.empty(n_boot)
+    for i in range(n_boot):
+        picked = rng.integers(0, len(diffs), size=len(diffs))
+        boot[i] = np.mean([diffs[k][rng.integers(0, len(diffs[k]), size=len(diffs[k]))].mean() for k in picked])
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {"diff": point, "ci95": [float(lo), float(hi)], "seeds": len(diffs),
+            "episodes": int(sum(len(d) for d in diffs))}
+
+
+def paired(arms: dict, reference: str) -> dict:
+    """Per arm: its greedy difference to ``reference`` at the last evaluation and to the base (epoch 0),
+    per common seed and pooled; only seeds whose evaluations used the same states and episode count."""
+    if reference not in arms:
+        raise SystemExit(f"--paired-against: no arm {reference!r}; arms: {sorted(arms)}")
+    ref = arms[reference]["seeds"]
+    out = {}
+    for name, arm in sorted(arms.items()):
+        row = {"vs_base": {}, "vs_reference": {}}
+        for seed, run in sorted(arm["seeds"].items(), key=lambda kv: str(kv[0])):
+            last, first = _outcomes(run["evals"][-1]), _outcomes(run["evals"][0])
+            if last is None or first is None or run["evals"][0]["epoch"] != 0 or len(last) != len(first):
+                continue
+            row["vs_base"][seed] = (last, first)
+            other = ref.get(seed)
+            if name != reference and other is not None:
+                o = _outcomes(other["evals"][-1])
+                same = other["evals"][-1]["states"] == run["evals"][-1]["states"]
+                if o is not None and same and len(o) == len(last):
+                    row["vs_reference"][seed] = (last, o)
+        out[name] = {key: ({"per_seed": {str(s): paired_difference([p]) for s, p in d.items()},
+                            "pooled": paired_difference(list(d.values()))} if d else None)
+                     for key, d in row.items()}
+    return out
+
+
+def paired_markdown(table: dict, reference: str) -> str:
+    def cell(entry):
+        if entry is None:
+            return "-"
+        per = ", ".join(f"{100 * v['diff']:+.1f}" for v in entry["per_seed"].values())
+        p = entry["pooled"]
+        return f"{100 * p['diff']:+.1f} [{100 * p['ci95'][0]:+.1f}, {100 * p['ci95'][1]:+.1f}] ({per})"
+
+    lines = [f"| arm | greedy minus the base, mean over seeds [paired 95% CI] (per seed) | greedy minus {reference}, "
+             "mean over seeds [paired 95% CI] (per seed) |", "| --- | --- | --- |"]
+    for name, row in table.items():
+        lines.append(f"| {name} | {cell(row['vs_base'])} | {cell(row['vs_reference'])} |")
+    return "\n".join(lines)
+
+
 def markdown(arms: dict) -> str:
     lines = ["| arm | suite | reward | seeds | epochs | base greedy | greedy after (mean; per seed) | "
              "base sampled | sampled after (mean) | seeds with CI above / below the base's |",
@@ -132,6 +206,8 @@ def main(argv=None) -> int:
     p.add_argument("root")
     p.add_argument("--out-json", default=None)
     p.add_argument("--figure-dir", default=None)
+    p.add_argument("--paired-against", default=None, metavar="ARM",
+                   help="an arm (label without _s<seed>) to compare every other arm with, episode by episode")
     args = p.parse_args(argv)
     runs = {}
     for folder in sorted(glob.glob(os.path.join(args.root, "*", ""))):
@@ -143,10 +219,15 @@ def main(argv=None) -> int:
         return 2
     arms = summarize(runs)
     print(markdown(arms))
+    table = None
+    if args.paired_against:
+        table = paired(arms, args.paired_against)
+        print()
+        print(paired_markdown(table, args.paired_against))
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump({"arms": {k: {kk: vv for kk, vv in v.items() if kk != "seeds"} for k, v in arms.items()},
-                       "runs": runs}, f, indent=1)
+                       "runs": runs, "paired": table, "paired_against": args.paired_against}, f, indent=1)
     if args.figure_dir:
         os.makedirs(args.figure_dir, exist_ok=True)
         for suite in sorted({a["suite"] for a in arms.values()}):

@@ -169,6 +169,41 @@ def test_compare_runs_plots_and_tabulates(tmp_path):
     assert bad.returncode != 0 and "LABEL=RUN_FOLDER" in bad.stderr
 
 
+def test_arms_report_pairs_arms_episode_by_episode():
+    import numpy as np
+
+    from experiments.arms_report import paired, paired_difference, summarize
+
+    rng = np.random.default_rng(0)
+    base = rng.random(100) < 0.3
+    # the arm succeeds wherever the reference does and on 10 more episodes: a paired difference of exactly
+    # +10 points whose interval excludes 0, though the two arms' Wilson intervals would overlap
+    ref_last = base | (rng.random(100) < 0.2)
+    gain = np.flatnonzero(~ref_last)[:10]
+    arm_last = ref_last.copy()
+    arm_last[gain] = True
+    bits = lambda x: "".join("1" if v else "0" for v in x)  # noqa: E731
+
+    def run(last):
+        evals = [{"epoch": 0, "greedy": base.mean(), "greedy_ci95": [0, 1], "states": "evaluation", "outcomes": bits(base)},
+                 {"epoch": 10, "greedy": last.mean(), "greedy_ci95": [0, 1], "states": "evaluation", "outcomes": bits(last)}]
+        return {"evals": evals, "curves": {}, "epochs_done": 10, "suite": "spatial", "mode": "x", "base": "b"}
+
+    arms = summarize({"ref_s0": run(ref_last), "arm_s0": run(arm_last), "arm_s1": run(arm_last), "ref_s1": run(ref_last)})
+    table = paired(arms, "ref")
+    vs_ref = table["arm"]["vs_reference"]["pooled"]
+    assert vs_ref["diff"] == pytest.approx(0.10) and vs_ref["ci95"][0] > 0 and vs_ref["seeds"] == 2
+    assert table["arm"]["vs_base"]["pooled"]["diff"] == pytest.approx(arm_last.mean() - base.mean())
+    assert table["ref"]["vs_reference"] is None
+    # resampling seeds widens the interval when the seeds disagree
+    a, b = np.ones(100), np.zeros(100)
+    agree = paired_difference([(a * 0 + (np.arange(100) < 50), b)] * 2)
+    disagree = paired_difference([(a, b), (b, b)])
+    assert disagree["ci95"][1] - disagree["ci95"][0] > agree["ci95"][1] - agree["ci95"][0]
+    with pytest.raises(SystemExit, match="no arm 'nope'"):
+        paired(arms, "nope")
+
+
 @functools.lru_cache(maxsize=None)
 def _jitted_policy(policy_items: tuple):
     """One policy object and one jitted greedy per policy config, so bases sharing a config (the three
