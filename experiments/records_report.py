@@ -3,7 +3,9 @@
 the confidence and of the advantage for success, the top-1 lift of the elected expert (the most confident
 rollout of its group), the within-group r of the advantage with success (1 under the oracle, 0 for the
 random control: the share of the update that points where the oracle's would), the within-group r of the
-local expert's similarity reward with the pool's, and the fusion weight w.
+local expert's similarity reward with the pool's, the fusion weight w, and the rollouts' effective length
+with the within-group r of the advantage and of success with it (an advantage that keeps favouring short
+rollouts once shortness no longer predicts success teaches the policy to stop early).
 
     python -m experiments.records_report RUN_DIR [RUN_DIR ...] [--out-json FILE] [--figure FILE]
 
@@ -35,6 +37,7 @@ def epoch_rows(cols: dict) -> list[dict]:
         s = cols["success"][m].astype(float)
         g = cols["group_uid"][m]
         conf, adv = cols["confidence"][m], cols["advantage"][m]
+        length = cols["length"][m].astype(float)
         rows.append({
             "epoch": int(ep), "rollouts": int(m.sum()), "success": float(s.mean()),
             "mixed_groups": int(sum(s[g == u].min() != s[g == u].max() for u in np.unique(g))),
@@ -47,6 +50,9 @@ def epoch_rows(cols: dict) -> list[dict]:
             # 1 when the pool's reward only repeats the local expert's: then w cannot change the advantage
             "r_local_global": _local_vs_pool(cols["r_local"][m], cols["r_global"][m], g),
             "w": float(np.mean(cols["w"][m])),
+            "length": float(length.mean()),
+            "r_within_advantage_length": signal_stats.within_group_corr(adv, length, g),
+            "r_within_success_length": signal_stats.within_group_r(length, s, g),
         })
     return rows
 
@@ -60,13 +66,16 @@ def _fmt(x, pct=False):
 def table(name: str, rows: list[dict]) -> str:
     out = [f"### {name}", "",
            "| epoch | success | groups with both outcomes | AUROC confidence | AUROC advantage | top-1 lift (points) "
-           "| r within, confidence | r within, advantage | r within, local vs pool reward | w |",
-           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+           "| r within, confidence | r within, advantage | r within, local vs pool reward | w | length "
+           "| r within, advantage vs length | r within, success vs length |",
+           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         out.append(f"| {r['epoch']} | {100 * r['success']:.1f}% | {r['mixed_groups']} / {r['groups']} "
                    f"| {_fmt(r['auroc_confidence'])} | {_fmt(r['auroc_advantage'])} "
                    f"| {_fmt(r['top1_lift_confidence'], pct=True)} | {_fmt(r['r_within_confidence'])} "
-                   f"| {_fmt(r['r_within_advantage'])} | {_fmt(r['r_local_global'])} | {r['w']:.2f} |")
+                   f"| {_fmt(r['r_within_advantage'])} | {_fmt(r['r_local_global'])} | {r['w']:.2f} "
+                   f"| {r['length']:.1f} | {_fmt(r['r_within_advantage_length'])} "
+                   f"| {_fmt(r['r_within_success_length'])} |")
     return "\n".join(out)
 
 
