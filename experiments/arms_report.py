@@ -13,7 +13,8 @@ Every evaluation writes its per-episode outcomes, and the arms of one seed meet 
 arms compare in pairs, episode by episode: ``--paired-against ARM`` adds, for every other arm, the greedy
 difference to ARM at the last evaluation (and to the base, epoch 0), per seed and as the mean over seeds,
 with a paired bootstrap 95% interval (seeds resampled, then episodes within each seed, one draw shared by
-both arms). Pairing cancels the states' difficulty; resampling seeds keeps the spread between seeds.
+both arms). Pairing cancels the states' difficulty; resampling seeds keeps the spread between seeds. A run whose
+evaluation files hold no per-episode outcomes (written before they were recorded) shows "-".
 """
 
 from __future__ import annotations
