@@ -5,7 +5,8 @@ rollout of its group), the within-group r of the advantage with success (1 under
 random control: the share of the update that points where the oracle's would), the within-group r of the
 local expert's similarity reward with the pool's, the fusion weight w, and the rollouts' effective length
 with the within-group r of the advantage and of success with it (an advantage that keeps favouring short
-rollouts once shortness no longer predicts success teaches the policy to stop early).
+rollouts once shortness no longer predicts success teaches the policy to stop early), and the AUROC of the
+advantage once its within-group dependence on length is removed (``signal_stats.length_neutral``).
 
     python -m experiments.records_report RUN_DIR [RUN_DIR ...] [--out-json FILE] [--figure FILE]
 
@@ -44,6 +45,8 @@ def epoch_rows(cols: dict) -> list[dict]:
             "groups": int(len(np.unique(g))),
             "auroc_confidence": signal_stats.within_group_auroc(conf, s, g),
             "auroc_advantage": signal_stats.within_group_auroc(adv, s, g),
+            "auroc_advantage_length_neutral": signal_stats.within_group_auroc(
+                signal_stats.length_neutral(adv, length, g), s, g),
             "top1_lift_confidence": signal_stats.top1_lift(conf, s, g),
             "r_within_confidence": signal_stats.within_group_r(conf, s, g),
             "r_within_advantage": signal_stats.within_group_r(adv, s, g),
@@ -67,15 +70,15 @@ def table(name: str, rows: list[dict]) -> str:
     out = [f"### {name}", "",
            "| epoch | success | groups with both outcomes | AUROC confidence | AUROC advantage | top-1 lift (points) "
            "| r within, confidence | r within, advantage | r within, local vs pool reward | w | length "
-           "| r within, advantage vs length | r within, success vs length |",
-           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+           "| r within, advantage vs length | r within, success vs length | AUROC advantage, length-neutral |",
+           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         out.append(f"| {r['epoch']} | {100 * r['success']:.1f}% | {r['mixed_groups']} / {r['groups']} "
                    f"| {_fmt(r['auroc_confidence'])} | {_fmt(r['auroc_advantage'])} "
                    f"| {_fmt(r['top1_lift_confidence'], pct=True)} | {_fmt(r['r_within_confidence'])} "
                    f"| {_fmt(r['r_within_advantage'])} | {_fmt(r['r_local_global'])} | {r['w']:.2f} "
                    f"| {r['length']:.1f} | {_fmt(r['r_within_advantage_length'])} "
-                   f"| {_fmt(r['r_within_success_length'])} |")
+                   f"| {_fmt(r['r_within_success_length'])} | {_fmt(r['auroc_advantage_length_neutral'])} |")
     return "\n".join(out)
 
 

@@ -89,6 +89,21 @@ def within_group_corr(x, y, group) -> float:
     return _demeaned_r(np.asarray(x, float), np.asarray(y, float), list(_groups(group)[1]))
 
 
+def length_neutral(score, length, group):
+    """``score`` with its within-group linear dependence on ``length`` removed: per group, the residual of a
+    least-squares fit of the demeaned score on the demeaned length (a group of one length keeps its demeaned
+    score). What a score says about success *beyond* how long the rollouts ran: successful rollouts finish
+    and stop sooner, so a score that prefers short rollouts predicts success at first without telling a
+    finished rollout from one that stopped early."""
+    score, length = np.asarray(score, float), np.asarray(length, float)
+    out = np.zeros_like(score)
+    for m in _groups(group)[1]:
+        x, z = score[m] - score[m].mean(), length[m] - length[m].mean()
+        zz = float((z * z).sum())
+        out[m] = x - (float((x * z).sum()) / zz) * z if zz > 0 else x
+    return out
+
+
 def pearson_r(x, y) -> float:
     x, y = np.asarray(x, float), np.asarray(y, float)
     if x.size < 2 or np.std(x) == 0 or np.std(y) == 0:

@@ -89,3 +89,24 @@ def test_within_group_corr_removes_group_offsets_and_sees_the_sign():
     assert ss.within_group_corr(x, y, group) == pytest.approx(1.0)
     assert ss.within_group_corr(x, -y, group) == pytest.approx(-1.0)
     assert np.isnan(ss.within_group_corr(np.ones(6), y, group))
+
+
+def test_length_neutral_removes_what_length_explains_and_keeps_the_rest():
+    rng = np.random.default_rng(0)
+    group = np.repeat(np.arange(20), 8)
+    length = rng.integers(60, 160, size=group.size).astype(float)
+    success = rng.random(group.size) < 0.4
+    # a score that is length alone carries no signal once length is removed ...
+    only_length = -length + 5.0 * group
+    assert np.allclose(ss.length_neutral(only_length, length, group), 0.0, atol=1e-9)
+    # ... one that is success plus length keeps its success signal whole
+    mixed = success.astype(float) - 0.03 * length
+    neutral = ss.length_neutral(mixed, length, group)
+    assert ss.within_group_auroc(neutral, success, group) > 0.9
+    assert ss.within_group_auroc(mixed, success, group) < ss.within_group_auroc(neutral, success, group)
+    # residuals are orthogonal to length within every group, and a one-length group keeps its demeaned score
+    for g in range(20):
+        m = group == g
+        assert abs(np.dot(neutral[m], length[m] - length[m].mean())) < 1e-6
+    flat = ss.length_neutral(np.arange(4.0), np.full(4, 100.0), np.zeros(4, int))
+    np.testing.assert_allclose(flat, np.arange(4.0) - 1.5)
