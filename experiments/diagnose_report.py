@@ -4,6 +4,11 @@ top-1 lift with their 95% bootstrap intervals, and whether the go/no-go line is 
     python -m experiments.diagnose_report ROOT [--variants confidence/trainer ...] [--out-json FILE]
 
 ROOT holds one folder per base with its ``diagnose.json`` (``experiments/diagnose_bases.sh`` writes it so).
+Where the folder also holds the per-rollout scores (``rollouts_T<temperature>.npz``), a last column gives each
+variant's within-group AUROC once its within-group dependence on the effective length is removed
+(``signal_stats.length_neutral``, against the robot-stops length, i.e. when the robot stopped, whatever the
+variant's horizon): how much of its ranking is not "this rollout stopped sooner". Success is read here to
+report only.
 """
 
 from __future__ import annotations
@@ -13,6 +18,10 @@ import glob
 import json
 import os
 import sys
+
+import numpy as np
+
+from t2vla_jax import signal_stats
 
 DEFAULT_VARIANTS = (
     "confidence/all@T/robot_stop",  # the paper's Eq. 3 (every token, sampling temperature)
@@ -37,6 +46,16 @@ def _cell(r: dict) -> str:
     return f"{a:.2f} [{alo:.2f}, {ahi:.2f}] / {lift:+.1f} [{100 * llo:+.1f}, {100 * lhi:+.1f}]{mark}"
 
 
+def length_neutral_auroc(cols: dict, variant: str) -> float:
+    """Within-group AUROC of ``variant``'s per-rollout score with the robot-stops length regressed out per
+    group; nan where the file lacks the score."""
+    if variant not in cols:
+        return float("nan")
+    length = cols.get("length/robot_stop", cols["length"])
+    score = signal_stats.length_neutral(cols[variant], length, cols["group"])
+    return signal_stats.within_group_auroc(score, cols["success"], cols["group"])
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("root")
@@ -58,17 +77,22 @@ def main(argv=None) -> int:
             print(f"### {key}: {doc['policy']}, {doc['suite']}, {doc['states']} states, {any_rep['rollouts']} "
                   f"rollouts in {any_rep['groups']} groups ({any_rep['mixed_groups']} with both outcomes), "
                   f"success {100 * any_rep['success_rate']:.1f}%\n")
-            print("| variant | AUROC / lift | pooled r | partial r given length |")
-            print("| --- | --- | ---: | ---: |")
+            npz = os.path.join(args.root, name, f"rollouts_T{temp}.npz")
+            cols = dict(np.load(npz)) if os.path.exists(npz) else None
+            print("| variant | AUROC / lift | pooled r | partial r given length | AUROC, length-neutral |")
+            print("| --- | --- | ---: | ---: | ---: |")
             for v in args.variants:
                 if v not in rep:
                     continue
                 r = rep[v]
                 label = v + (" (reads success)" if r["leaks"] else "")
-                print(f"| {label} | {_cell(r)} | {r['pooled_r']:.2f} | {r.get('partial_r_given_length', float('nan')):.2f} |")
+                neutral = length_neutral_auroc(cols, v) if cols is not None else float("nan")
+                print(f"| {label} | {_cell(r)} | {r['pooled_r']:.2f} | {r.get('partial_r_given_length', float('nan')):.2f} "
+                      f"| {'-' if np.isnan(neutral) else f'{neutral:.2f}'} |")
                 out.setdefault(key, {})[v] = {k: r[k] for k in ("within_group_auroc", "within_group_auroc_ci95",
                                                                 "top1_lift", "top1_lift_ci95", "pooled_r",
                                                                 "carries_signal", "leaks")}
+                out[key][v]["within_group_auroc_length_neutral"] = None if np.isnan(neutral) else neutral
             best = doc["best"].get(temp, {})
             print(f"\nbest non-leaking: confidence {best.get('best_confidence')}, similarity "
                   f"{best.get('best_similarity')}\n")
