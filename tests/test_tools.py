@@ -556,3 +556,26 @@ def test_a_recipe_with_an_unknown_option_or_value_is_refused(tmp_path):
     res = subprocess.run([sys.executable, "-m", "t2vla_jax.calibrate", "--recipe", str(bad)], capture_output=True,
                          text=True, cwd=ROOT, timeout=120)
     assert res.returncode == 2 and "suites: ['mars'] not in" in res.stderr
+
+
+def test_records_report_separates_length_from_the_rest_of_the_advantage():
+    import numpy as np
+
+    from experiments.records_report import epoch_rows
+
+    rng = np.random.default_rng(1)
+    n_groups, size = 16, 8
+    group = np.repeat(np.arange(n_groups), size)
+    success = rng.random(group.size) < 0.4
+    # successes stop sooner, and the advantage is length alone: a high AUROC that is all length
+    length = np.where(success, 90.0, 130.0) + rng.normal(0, 10, group.size)
+    cols = {"epoch": np.ones(group.size, int), "valid": np.ones(group.size, bool), "success": success,
+            "group_uid": group, "confidence": -length, "advantage": -length, "length": length,
+            "r_local": rng.random(group.size), "r_global": rng.random(group.size), "w": np.full(group.size, 0.5)}
+    row = epoch_rows(cols)[0]
+    assert row["auroc_advantage"] > 0.9 and abs(row["auroc_advantage_length_neutral"] - 0.5) < 0.15
+    assert row["r_within_advantage_length"] == pytest.approx(-1.0) and row["r_within_success_length"] < -0.8
+    # where length does not tell success, an advantage that knows success keeps its AUROC without length
+    cols["length"] = rng.uniform(60, 160, group.size)
+    cols["advantage"] = success - 0.01 * cols["length"]
+    assert epoch_rows(cols)[0]["auroc_advantage_length_neutral"] > 0.9
