@@ -127,11 +127,12 @@ def paired(arms: dict, reference: str) -> dict:
         row = {"vs_base": {}, "vs_reference": {}}
         for seed, run in sorted(arm["seeds"].items(), key=lambda kv: str(kv[0])):
             last, first = _outcomes(run["evals"][-1]), _outcomes(run["evals"][0])
-            if last is None or first is None or run["evals"][0]["epoch"] != 0 or len(last) != len(first):
+            trained = run["evals"][-1]["epoch"] > 0  # a run stopped before its first evaluation after epoch 0
+            if not trained or last is None or first is None or run["evals"][0]["epoch"] != 0 or len(last) != len(first):
                 continue
             row["vs_base"][seed] = (last, first)
             other = ref.get(seed)
-            if name != reference and other is not None:
+            if name != reference and other is not None and other["evals"][-1]["epoch"] > 0:
                 o = _outcomes(other["evals"][-1])
                 same = other["evals"][-1]["states"] == run["evals"][-1]["states"]
                 if o is not None and same and len(o) == len(last):

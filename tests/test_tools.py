@@ -195,6 +195,10 @@ def test_arms_report_pairs_arms_episode_by_episode():
     assert vs_ref["diff"] == pytest.approx(0.10) and vs_ref["ci95"][0] > 0 and vs_ref["seeds"] == 2
     assert table["arm"]["vs_base"]["pooled"]["diff"] == pytest.approx(arm_last.mean() - base.mean())
     assert table["ref"]["vs_reference"] is None
+    # a run stopped before any evaluation after epoch 0 has no "after" to compare
+    stopped = run(ref_last)
+    stopped["evals"] = stopped["evals"][:1]
+    assert paired(summarize({"ref_s0": run(ref_last), "cut_s0": stopped}), "ref")["cut"]["vs_base"] is None
     # resampling seeds widens the interval when the seeds disagree
     a, b = np.ones(100), np.zeros(100)
     agree = paired_difference([(a * 0 + (np.arange(100) < 50), b)] * 2)
