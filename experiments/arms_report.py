@@ -97,6 +97,13 @@ def _outcomes(evaluation: dict):
     return None if bits is None else np.array([c == "1" for c in bits], dtype=float)
 
 
+def _final_outcomes(run: dict):
+    """Outcomes of the run's evaluation after training; None for a run stopped before it (its last
+    evaluation is epoch 0's, the base's)."""
+    last = run["evals"][-1]
+    return _outcomes(last) if last["epoch"] > 0 else None
+
+
 def paired_difference(pairs: list, n_boot: int = 4000, seed: int = 0) -> dict:
     """Mean of (a - b) over the episodes of every (a, b) pair of outcome vectors (one pair per seed), with a
     two-level paired bootstrap 95% interval: seeds are resampled, then each drawn seed's episodes, with one
@@ -126,14 +133,13 @@ def paired(arms: dict, reference: str) -> dict:
     for name, arm in sorted(arms.items()):
         row = {"vs_base": {}, "vs_reference": {}}
         for seed, run in sorted(arm["seeds"].items(), key=lambda kv: str(kv[0])):
-            last, first = _outcomes(run["evals"][-1]), _outcomes(run["evals"][0])
-            trained = run["evals"][-1]["epoch"] > 0  # a run stopped before its first evaluation after epoch 0
-            if not trained or last is None or first is None or run["evals"][0]["epoch"] != 0 or len(last) != len(first):
+            last, first = _final_outcomes(run), _outcomes(run["evals"][0])
+            if last is None or first is None or run["evals"][0]["epoch"] != 0 or len(last) != len(first):
                 continue
             row["vs_base"][seed] = (last, first)
             other = ref.get(seed)
-            if name != reference and other is not None and other["evals"][-1]["epoch"] > 0:
-                o = _outcomes(other["evals"][-1])
+            if name != reference and other is not None:
+                o = _final_outcomes(other)
                 same = other["evals"][-1]["states"] == run["evals"][-1]["states"]
                 if o is not None and same and len(o) == len(last):
                     row["vs_reference"][seed] = (last, o)
