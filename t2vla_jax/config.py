@@ -122,6 +122,10 @@ class RewardConfig:
     # when the epoch's local experts enter the pool: before_scoring (Algorithm 1) or after_scoring (the
     # rewards compare with past epochs' experts only; scoring.POOL_INSERTS)
     pool_insert: str = "before_scoring"
+    # the advantage ranks the reward's part that the rollouts' effective lengths do not explain (per group,
+    # a least-squares residual; grpo.length_neutral_rewards): a self-reward that prefers short rollouts
+    # otherwise teaches the policy to stop early (docs/RESULTS.md, "What the self-reward ranks by")
+    length_neutral: bool = False
 
 
 @dataclasses.dataclass
@@ -430,6 +434,10 @@ def validate(cfg: Config) -> Config:
     _float("reward.random_p", r.random_p, 0, 1)
     _choice("reward.space", r.space, tuple(SIMILARITY_SPACES))
     _choice("reward.pool_insert", r.pool_insert, POOL_INSERTS)
+    _bool("reward.length_neutral", r.length_neutral)
+    if r.length_neutral and r.mode in ("env_success", "random"):
+        raise ConfigError(f"reward.length_neutral applies to the self-reward modes; under reward.mode: {r.mode} the "
+                          f"length is the oracle's first-success cut or unrelated to the reward; leave it false")
 
     t = cfg.ttrl
     _int("ttrl.epochs", t.epochs, 0)

@@ -49,6 +49,43 @@ def group_advantages(
     return jnp.where(valid & ~constant[gid], adv, 0.0)
 
 
+def length_neutral_rewards(
+    rewards: Array,
+    lengths: Array,
+    group_ids: Array,
+    n_groups: int,
+    *,
+    valid: Array | None = None,
+    rel_tol: float = 1e-6,
+) -> Array:
+    """The rewards with their within-group linear dependence on the rollouts' lengths removed: per group,
+    the group's mean reward plus the residual of a least-squares fit of the centred reward on the centred
+    length (the JAX twin of ``signal_stats.length_neutral``, which reports; this one trains).
+
+    Why: on these suites a successful rollout finishes and stops sooner, so a self-reward that prefers short
+    rollouts ranks successes first at the base, and the update then learns to stop early, which shortens
+    rollouts without making them succeed. With length regressed out, the advantage carries only what the
+    reward says beyond how long a rollout ran. A group of one length keeps its rewards; a group whose rewards
+    are (to ``rel_tol`` of their spread) linear in length becomes constant, so its advantage is exactly 0
+    rather than rounding noise scaled up by Eq. 13.
+    """
+    rewards = jnp.asarray(rewards, jnp.float32)
+    lengths = jnp.asarray(lengths, jnp.float32)
+    valid = jnp.ones(rewards.shape, bool) if valid is None else jnp.asarray(valid, bool)
+    seg = lambda x: jax.ops.segment_sum(x, group_ids, num_segments=n_groups)  # noqa: E731
+    count = jnp.maximum(seg(valid.astype(jnp.float32)), 1.0)
+    r_mean = seg(jnp.where(valid, rewards, 0.0)) / count
+    l_mean = seg(jnp.where(valid, lengths, 0.0)) / count
+    x = jnp.where(valid, rewards - r_mean[group_ids], 0.0)
+    z = jnp.where(valid, lengths - l_mean[group_ids], 0.0)
+    zz = seg(z * z)
+    slope = jnp.where(zz > 0, seg(x * z) / jnp.where(zz > 0, zz, 1.0), 0.0)
+    resid = x - slope[group_ids] * z
+    degenerate = seg(resid * resid) <= jnp.square(rel_tol) * seg(x * x)
+    resid = jnp.where(degenerate[group_ids], 0.0, resid)
+    return jnp.where(valid, r_mean[group_ids] + resid, rewards)
+
+
 def clipped_surrogate(
     logp_new: Array,
     logp_old: Array,

@@ -18,7 +18,7 @@ from flax import struct
 
 from t2vla_jax.dtw import minmax_normalize, pairwise_similarity
 from t2vla_jax.experts import ExpertPool, elect_local_experts
-from t2vla_jax.grpo import group_advantages
+from t2vla_jax.grpo import group_advantages, length_neutral_rewards
 from t2vla_jax.reward import (FUSION_STRATEGIES, KL_REDUCTIONS, REWARD_MODES, fusion_weight, hybrid_reward,
                               kl_penalty)
 
@@ -48,6 +48,9 @@ class ScoringConfig:
     dtw_unroll: int | str = "auto"  # lax.scan unroll of the wavefront (dtw.resolve_unroll)
     dtw_batch_size: int | str | None = "auto"  # pairs per sequential chunk (dtw.batched)
     pool_insert: str = "before_scoring"  # one of POOL_INSERTS
+    # regress each group's reward on the rollouts' effective lengths and keep the residual before Eq. 13
+    # (grpo.length_neutral_rewards): the advantage then cannot prefer a rollout for stopping sooner
+    length_neutral: bool = False
 
     def __post_init__(self):
         for field, value, allowed in (
@@ -165,8 +168,10 @@ def score_rollouts(
     # Eq. 12.
     kl_pen = jax.vmap(lambda k, m: kl_penalty(k, m, kl_coef, cfg.kl_reduce))(kl_per_step, step_mask)
     reward = r_sim - kl_pen
-    # Phase 4: Eq. 13.
-    adv = group_advantages(reward, group_ids, n_groups, cfg.advantage_eps, per_batch=cfg.per_batch_advantage,
+    # Phase 4: Eq. 13 (optionally of the reward's length-neutral part; ``reward`` keeps the full one).
+    ranked = (length_neutral_rewards(reward, lengths, group_ids, n_groups, valid=valid) if cfg.length_neutral
+              else reward)
+    adv = group_advantages(ranked, group_ids, n_groups, cfg.advantage_eps, per_batch=cfg.per_batch_advantage,
                            valid=valid)
     scores = Scores(expert_index=idx, expert_present=present, fusion_w=w_task, sim_local=sim_local,
                     sim_pool=sim_pool, reward_sim=r_sim, kl_penalty=kl_pen, reward=reward, advantage=adv)

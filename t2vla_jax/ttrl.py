@@ -49,7 +49,7 @@ def scoring_config(cfg) -> ScoringConfig:
     r = cfg.reward
     return ScoringConfig(mode=r.mode, fusion=r.fusion, similarity=r.similarity, normalization=r.normalization,
                          per_batch_advantage=r.per_batch_advantage, kl_reduce=r.kl_reduce,
-                         pool_insert=r.pool_insert)
+                         pool_insert=r.pool_insert, length_neutral=r.length_neutral)
 
 
 def make_optimizer(t, total_updates: int):

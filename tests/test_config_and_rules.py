@@ -76,6 +76,8 @@ def test_yaml_syntax_errors_name_the_file_or_the_override(tmp_path):
     (["ttrl.horizon=first"], r"ttrl.horizon must be one of \['robot_stop', 'fixed', 'first_success'\]"),
     (["reward.space=xyz"], r"reward.space must be one of \['actions', 'ee'\]"),
     (["reward.pool_insert=never"], r"reward.pool_insert must be one of \[.before_scoring., .after_scoring.\]"),
+    (["reward.mode=env_success", "reward.length_neutral=true"], "reward.length_neutral applies to the self-reward modes"),
+    (["reward.length_neutral=maybe"], "reward.length_neutral must be"),
     (["policy.kind=flow", "policy.flow_confidence=kde"], r"policy.flow_confidence must be one of"),
 ])
 def test_self_reward_switches_refuse_bad_values_and_combinations(overrides, field):

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from t2vla_jax.grpo import AdaptiveKLController, clipped_surrogate, group_advantages
+from t2vla_jax.grpo import AdaptiveKLController, clipped_surrogate, group_advantages, length_neutral_rewards
+from t2vla_jax.signal_stats import length_neutral
 
 
 @given(st.lists(st.lists(st.floats(-10, 10, width=32), min_size=2, max_size=8), min_size=1, max_size=5),
@@ -41,6 +42,42 @@ def test_constant_group_is_exactly_zero_and_batch_option():
     np.testing.assert_allclose(unbiased, [-1 / (math.sqrt(2) + 1e-6), 1 / (math.sqrt(2) + 1e-6)], rtol=1e-6)
     masked = group_advantages(jnp.array([1.0, 3.0, 1e9]), jnp.array([0, 0, 0]), 1, valid=jnp.array([True, True, False]))
     np.testing.assert_allclose(masked, [-1 / (1 + 1e-6), 1 / (1 + 1e-6), 0.0], rtol=1e-6)
+
+
+def test_length_neutral_rewards_remove_the_length_trend_and_keep_the_rest():
+    """Each group's reward = its own linear trend in length + a signal: the advantage of the length-neutral
+    reward follows the signal and is uncorrelated with length; it matches the reporting twin in
+    ``signal_stats`` (which drops the group mean); a group whose reward is linear in length, or whose
+    rollouts all have one length, behaves as the definition says; invalid rollouts are ignored."""
+    rng = np.random.default_rng(0)
+    n_groups, k = 6, 8
+    g = np.repeat(np.arange(n_groups), k)
+    length = rng.integers(40, 160, g.size).astype(np.float32)
+    signal = rng.normal(size=g.size).astype(np.float32)
+    slope = rng.normal(0, 0.05, n_groups).astype(np.float32)
+    reward = (slope[g] * length + 0.3 * signal + rng.normal(size=n_groups)[g]).astype(np.float32)
+    reward[g == 4] = (-0.01 * length[g == 4] + 2.0).astype(np.float32)  # pure length: constant once neutral
+    length[g == 5] = 100.0  # one length: the reward is kept
+    valid = np.ones(g.size, bool)
+    valid[3] = False
+    out = np.asarray(jax.jit(length_neutral_rewards, static_argnums=3)(reward, length, g, n_groups, valid=valid))
+    assert out[3] == reward[3]
+    ok = valid & (g != 4)
+    twin = length_neutral(reward[ok], length[ok], g[ok])
+    means = np.array([reward[valid & (g == i)].mean() for i in range(n_groups)])
+    np.testing.assert_allclose(out[ok] - means[g[ok]], twin, atol=2e-4)
+    adv = np.asarray(group_advantages(jnp.asarray(out), jnp.asarray(g), n_groups, valid=jnp.asarray(valid)))
+    assert np.all(adv[g == 4] == 0.0)
+    np.testing.assert_allclose(out[g == 5], reward[g == 5], rtol=1e-6)
+    for i in range(4):
+        m = valid & (g == i)
+        assert abs(np.corrcoef(adv[m], length[m])[0, 1]) < 1e-3
+        assert np.corrcoef(adv[m], signal[m])[0, 1] > 0.5
+    # without the neutralisation the same advantage is dominated by length where the trend is steep
+    raw = np.asarray(group_advantages(jnp.asarray(reward), jnp.asarray(g), n_groups, valid=jnp.asarray(valid)))
+    steep = int(np.argmax(np.abs(slope[:4])))
+    m = valid & (g == steep)
+    assert abs(np.corrcoef(raw[m], length[m])[0, 1]) > 0.5
 
 
 def test_surrogate_hand_cases_both_clip_sides():

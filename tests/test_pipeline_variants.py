@@ -39,7 +39,9 @@ def test_epoch_executing_half_of_each_chunk(env, base):
 @pytest.mark.parametrize("kind", ["discrete", "flow"])
 def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
-    over the end-effector path, confidence scored by the frozen SFT policy; for the flow policy the policy-dependent ``draws`` confidence): corrupting
+    over the end-effector path, confidence scored by the frozen SFT policy; for the discrete policy the
+    length-neutral advantage under the robot-stops horizon, for the flow policy the fixed horizon and the
+    policy-dependent ``draws`` confidence): corrupting
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
     first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
     cfg, policy, params, stats = base
@@ -49,8 +51,9 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
              "ttrl.confidence_policy": "reference"}
     if kind == "flow":
         extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
-    else:
-        extra["ttrl.confidence_temperature"] = "one"
+    else:  # the robot-stops horizon here, so that the length-neutral advantage sees lengths vary
+        extra.update({"ttrl.confidence_temperature": "one", "ttrl.horizon": "robot_stop",
+                      "reward.length_neutral": True})
     cfg_v = load_config(None, tiny_overrides(**extra))
     pol = make_policy(cfg_v.policy)
     par = params if kind == "discrete" else pol.init(jax.random.PRNGKey(0), _obs_spec())
@@ -62,8 +65,12 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
         assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
     _assert_record_blind_to_success(tr, state, ref)
     assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
-    # the fixed horizon counts every chunk; the end-effector pool stores 4 features a step
-    assert np.all(np.asarray(ref[2]["rollouts"]["length"]) == STEPS) and ref[0].pool.actions.shape[-1] == 4
+    # the fixed horizon counts every chunk (the tiny base rarely stops sooner, so the length-neutral
+    # regression is traced here but its effect is tested in test_scoring); the end-effector pool stores 4
+    # features a step
+    lengths = np.asarray(ref[2]["rollouts"]["length"])
+    assert kind == "discrete" or np.all(lengths == STEPS)
+    assert ref[0].pool.actions.shape[-1] == 4
 
 
 def test_oracle_mode_reads_success(env, base):

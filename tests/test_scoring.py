@@ -117,6 +117,27 @@ def test_other_self_reward_modes(scorer, mode):
         np.testing.assert_allclose(s.reward, s.sim_local, rtol=1e-6)
 
 
+@pytest.mark.parametrize("mode", ["t2vla", "raw_confidence"])
+def test_length_neutral_advantage_ranks_what_length_does_not_explain(scorer, mode):
+    """``length_neutral``: the reward is kept as computed, and the advantage is Eq. 13 of its part that the
+    group's lengths do not explain: uncorrelated with length in every group, and equal to the plain advantage
+    of the hand-made residual."""
+    from t2vla_jax.grpo import group_advantages, length_neutral_rewards
+
+    actions, lengths, conf, task = _batch(3)
+    kl = jnp.zeros((len(conf), T))
+    pool = ExpertPool.empty(N_TASKS, K, T, A)
+    _, plain = scorer(ScoringConfig(mode=mode), pool, actions, lengths, conf, task, kl, 0.0, 0)
+    _, neutral = scorer(ScoringConfig(mode=mode, length_neutral=True), pool, actions, lengths, conf, task, kl, 0.0, 0)
+    np.testing.assert_allclose(neutral.reward, plain.reward)
+    expected = group_advantages(length_neutral_rewards(plain.reward, lengths, task, N_TASKS), task, N_TASKS)
+    np.testing.assert_allclose(neutral.advantage, expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(neutral.advantage, plain.advantage)
+    for g in range(N_TASKS):
+        m = np.asarray(task) == g
+        assert abs(np.dot(np.asarray(neutral.advantage)[m], np.asarray(lengths)[m] - np.asarray(lengths)[m].mean())) < 1e-4
+
+
 def test_env_success_only_in_oracle_mode(scorer):
     actions, lengths, conf, task = _batch()
     kl = jnp.zeros((len(conf), T))
