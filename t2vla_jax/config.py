@@ -168,6 +168,9 @@ class TTRLConfig:
     horizon: str = "robot_stop"
     # the log-probs the discrete confidence averages: at the sampling temperature ("sampling") or at T = 1
     confidence_temperature: str = "sampling"
+    # the chunks the confidence averages: 0 = every chunk of the effective horizon (Eqs. 3 and 5); k > 0 = only
+    # its first k chunks, so that when a rollout stops (or idles after finishing) does not enter its score
+    confidence_chunks: int = 0
     # the parameters that score confidence: the policy being trained (the paper's) or the frozen SFT policy
     # (its ranking does not drift toward whatever the run has imitated; pool entries stay comparable)
     confidence_policy: str = "current"
@@ -460,6 +463,7 @@ def validate(cfg: Config) -> Config:
     _choice("ttrl.horizon", t.horizon, HORIZONS)
     _choice("ttrl.confidence_temperature", t.confidence_temperature, CONFIDENCE_TEMPERATURES)
     _choice("ttrl.confidence_policy", t.confidence_policy, CONFIDENCE_POLICIES)
+    _int("ttrl.confidence_chunks", t.confidence_chunks, 0)
     if p.kind == "flow" and p.flow_confidence == "sde" and t.confidence_policy != "current":
         raise ConfigError("ttrl.confidence_policy: reference needs a flow confidence that re-scores the chunk "
                           "(policy.flow_confidence: mode or draws); Eq. 4 ('sde') is the sampling chain's own "

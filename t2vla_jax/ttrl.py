@@ -110,6 +110,14 @@ def perturb_success(success, mode, key):
     return jnp.select([mode == 1, mode == 2], [~success, noise], success)
 
 
+def confidence_window(chunk_mask, first_chunks: int):
+    """The chunks a rollout's confidence averages: those of its effective horizon (``first_chunks`` 0), or
+    only the first ``first_chunks`` of them."""
+    if first_chunks <= 0:
+        return chunk_mask
+    return chunk_mask & (jnp.arange(chunk_mask.shape[-1]) < first_chunks)
+
+
 def scored_policy(policy, stats, token_mask: str, gripper_sign: bool):
     """The policy as the trainer scores it. ``token_mask="acted"`` restricts log-probs, entropy, KL and so
     the confidence and the update to the action dimensions that reach the environment (those that vary in
@@ -370,7 +378,7 @@ class Trainer:
         outcome = success_within(rec["success"], rec["limit"] * chunk) & rec["valid"]  # over the task's horizon
         scorer, reference = self.confidence_params(state)
         terms = self.confidence_terms(scorer, rec, jax.random.fold_in(epoch_keys(state.rng)[4], 2), reference)
-        conf = self.confidence(terms, chunk_mask)
+        conf = self.confidence(terms, confidence_window(chunk_mask, self.t.confidence_chunks))
         kl_steps = jnp.zeros(rec["action"].shape[:2]).at[:, ::chunk].set(rec["kl"])  # a chunk's KL at its 1st step
         random_reward = None
         if self.random_reward:  # the control arm: independent of the rollouts and of everything the env says

@@ -58,3 +58,19 @@ def test_jit_and_vmap():
                                                               jnp.ones((6, 5, 8, 1)))
     flow = jax.jit(jax.vmap(flow_confidence))(chunk, masks)
     assert flow.shape == (6,) and np.isfinite(flow).all()
+
+
+def test_confidence_window_keeps_only_the_first_chunks_of_the_horizon():
+    """``ttrl.confidence_chunks``: the confidence of the first k chunks of each rollout's effective horizon
+    (all of it when the rollout is shorter), so the steps after k, where a rollout stops or idles, do not
+    enter its score."""
+    from t2vla_jax.ttrl import confidence_window
+
+    rng = np.random.default_rng(0)
+    n_valid = np.array([2, 6, 10])
+    mask = jnp.asarray(np.arange(10)[None] < n_valid[:, None])
+    logp = jnp.asarray(rng.normal(size=(3, 10, 4)).astype(np.float32))
+    assert confidence_window(mask, 0) is mask
+    conf = jax.vmap(discrete_confidence)(logp, confidence_window(mask, 5))
+    want = [np.asarray(logp)[i, :min(n, 5)].mean() for i, n in enumerate(n_valid)]
+    np.testing.assert_allclose(np.asarray(conf), want, rtol=1e-6)

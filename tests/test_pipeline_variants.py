@@ -40,7 +40,8 @@ def test_epoch_executing_half_of_each_chunk(env, base):
 def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
     over the end-effector path, confidence scored by the frozen SFT policy; for the discrete policy the
-    length-neutral advantage under the robot-stops horizon, for the flow policy the fixed horizon and the
+    length-neutral advantage under the robot-stops horizon and the confidence of the first chunk only, for
+    the flow policy the fixed horizon and the
     policy-dependent ``draws`` confidence): corrupting
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
     first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
@@ -53,7 +54,7 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
         extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
     else:  # the robot-stops horizon here, so that the length-neutral advantage sees lengths vary
         extra.update({"ttrl.confidence_temperature": "one", "ttrl.horizon": "robot_stop",
-                      "reward.length_neutral": True})
+                      "reward.length_neutral": True, "ttrl.confidence_chunks": 1})
     cfg_v = load_config(None, tiny_overrides(**extra))
     pol = make_policy(cfg_v.policy)
     par = params if kind == "discrete" else pol.init(jax.random.PRNGKey(0), _obs_spec())

@@ -583,3 +583,22 @@ def test_records_report_separates_length_from_the_rest_of_the_advantage():
     cols["length"] = rng.uniform(60, 160, group.size)
     cols["advantage"] = success - 0.01 * cols["length"]
     assert epoch_rows(cols)[0]["auroc_advantage_length_neutral"] > 0.9
+
+
+def test_screen_confidence_summaries_of_the_chunks():
+    """The candidate confidences from a record's per-chunk log-probs (nan past the effective horizon)."""
+    import numpy as np
+
+    from experiments.screen_confidence import scores, screen
+
+    lp = np.array([[-1.0, -3.0, -2.0, np.nan], [-0.5, -0.5, -4.0, -0.1]])
+    s = scores(lp)
+    np.testing.assert_allclose(s["mean"], [-2.0, -1.275])
+    np.testing.assert_allclose(s["first_3"], [-2.0, -5.0 / 3])
+    np.testing.assert_allclose(s["min"], [-3.0, -4.0])
+    np.testing.assert_allclose(s["lowest_0.5"], [-2.5, -2.25])
+    cols = {"epoch": np.ones(4, int), "valid": np.ones(4, bool), "success": np.array([1, 0, 1, 0], bool),
+            "group": np.array([0, 0, 1, 1]), "length": np.array([24, 32, 24, 32]),
+            "chunk_logp": np.concatenate([lp, lp])}
+    rep = screen(cols)
+    assert rep["rollouts"] == 4 and rep["scores"]["mean"]["auroc"] == 0.0 and rep["scores"]["min"]["auroc"] == 1.0
