@@ -9,15 +9,28 @@ import numpy as np
 from mujoco import mjx
 
 
+_RENDERERS: dict = {}
+
+
+def qpos_renderer(env, size: int = 96):
+    """The jitted ``(T, B, nq) qpos -> (T, B, size, size, 3)`` frames of ``env``'s camera, one per (env, size)
+    and kept, so that every video of a run reuses one compilation (~9 s on CPU) and it can be compiled ahead
+    of time (``precompile``)."""
+    key = (id(env), size)
+    if key not in _RENDERERS:
+        base = mjx.make_data(env.sys)
+
+        def one(q):
+            data = mjx.kinematics(env.sys, base.replace(qpos=q))
+            return env.render(data, size=size)
+
+        _RENDERERS[key] = (env, jax.jit(jax.vmap(jax.vmap(one))))  # the env is kept so that its id stays its own
+    return _RENDERERS[key][1]
+
+
 def render_qpos(env, qpos: jax.Array, size: int = 96) -> np.ndarray:
     """Frames (T, B, size, size, 3) uint8 of recorded joint positions ``qpos`` (T, B, nq)."""
-    base = mjx.make_data(env.sys)
-
-    def one(q):
-        data = mjx.kinematics(env.sys, base.replace(qpos=q))
-        return env.render(data, size=size)
-
-    return np.asarray(jax.jit(jax.vmap(jax.vmap(one)))(jnp.asarray(qpos)))
+    return np.asarray(qpos_renderer(env, size)(jnp.asarray(qpos, jnp.float32)))
 
 
 def grid_frames(frames: np.ndarray, cols: int | None = None, pad: int = 2,

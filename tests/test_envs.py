@@ -106,6 +106,20 @@ def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
     assert not np.array_equal(np.asarray(wrist), np.asarray(jax.jit(lambda d: env.render(d, size=12))(data0)))
 
 
+def test_video_renderer_is_compiled_once_per_env_and_size(goal):
+    """Every video of a run reuses one jitted renderer: a second call of the same shapes does not compile."""
+    from envs.render import qpos_renderer, render_qpos
+
+    env = goal[0]
+    assert qpos_renderer(env, 8) is qpos_renderer(env, 8) and qpos_renderer(env, 8) is not qpos_renderer(env, 12)
+    q = np.broadcast_to(np.asarray(env.sys.qpos0, np.float32), (2, 1, env.sys.nq))
+    first = render_qpos(env, q, 8)
+    assert first.shape == (2, 1, 8, 8, 3) and first.dtype == np.uint8
+    size_before = qpos_renderer(env, 8)._cache_size()
+    np.testing.assert_array_equal(render_qpos(env, q, 8), first)
+    assert qpos_renderer(env, 8)._cache_size() == size_before == 1
+
+
 def test_out_of_bounds_actions_are_clipped(goal):
     env, tasks, reset, step = goal
     # batch 4 everywhere in this module: every other batch size would compile reset and step again
