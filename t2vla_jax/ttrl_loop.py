@@ -136,12 +136,18 @@ def run_ttrl(cfg, prepared=None):
 
     try:
         if prepared is not None:
+            t0 = time.time()
             prepared.wait_evaluators()
+            waited = time.time() - t0
         if start == 0:
             evaluate_at(0, state)
         if start < epochs and prepared is not None:
-            say(f"[ttrl] epochs {start + 1}-{epochs} (the epoch compiled while SFT trained) ...")
+            t0 = time.time()
             prepared.wait_epoch()
+            waited += time.time() - t0
+            # the time the stage spent waiting for the programs compiled beside SFT: on the main job's path
+            say(f"[ttrl] epochs {start + 1}-{epochs} (the epoch compiled while SFT trained; waited {waited:.0f} s "
+                f"for the background compilation) ...")
         elif start < epochs:  # the first call of the jitted epoch compiles it before it runs
             say(f"[ttrl] compiling the epoch (first call, ~1 min on CPU, less from the compilation cache), then "
                 f"epochs {start + 1}-{epochs} ...")
