@@ -14,8 +14,7 @@ _RENDERERS: dict = {}
 
 def qpos_renderer(env, size: int = 96):
     """The jitted ``(T, B, nq) qpos -> (T, B, size, size, 3)`` frames of ``env``'s camera, one per (env, size)
-    and kept, so that every video of a run reuses one compilation (~9 s on CPU) and it can be compiled ahead
-    of time (``precompile``)."""
+    and kept, so that every video of a run reuses one compilation (~9 s on CPU)."""
     key = (id(env), size)
     if key not in _RENDERERS:
         base = mjx.make_data(env.sys)
