@@ -33,6 +33,8 @@ DEFAULT_VARIANTS = (
     "confidence/sde/robot_stop", "confidence/mode/robot_stop", "confidence/draws/robot_stop",  # flow
     "similarity/dtw_actions_per_task", "similarity/dtw_actions_fixed",
     "similarity/euclidean_actions_per_task", "similarity/dtw_ee_per_task",
+    "consensus/endpoint_density/robot_stop", "consensus/endpoint_gripper_density/robot_stop",
+    "consensus/path_dtw/robot_stop",
     "advantage/trainer",
 )
 

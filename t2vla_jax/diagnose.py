@@ -12,6 +12,9 @@ each ``--temperatures`` value and scores every rollout by every variant of
                policy-dependent ``mode`` and ``draws`` chunk densities;
   similarity   the hybrid reward (Eq. 10) with DTW or Euclidean over the actions, per-task or fixed
                normalisation, and DTW over the end-effector path; its local and global terms;
+  consensus    how typical a rollout is of its group (``t2vla_jax.consensus``): its end point's mean
+               distance and kernel density among the group's other end points (with and without the
+               gripper's command), and its path's mean DTW similarity to theirs;
   advantage    the trainer's own (the config's reward settings),
 
 and reports, per variant, the within-group AUROC against success and the top-1 lift with bootstrap CIs,
@@ -42,6 +45,7 @@ SIMILARITY_VARIANTS = {
 }
 DISCRETE_TOKENS = {"all": ("all", False), "acted": ("acted", False), "acted_sign": ("acted", True)}
 FLOW_CONFIDENCES_SCORED = ("sde", "mode", "draws")
+CONSENSUS_HORIZONS = ("robot_stop", "fixed")  # group consensus is scored over these (never first success)
 LEAKING = ("first_success",)  # horizon rules that read success: reported, never eligible as the best
 
 
@@ -57,6 +61,8 @@ def build_probe(cfg, env, raw_policy, stats):
     import jax.numpy as jnp
 
     from t2vla_jax import ttrl
+    from t2vla_jax.actions import GRIPPER_DIM
+    from t2vla_jax.consensus import consensus_columns
     from t2vla_jax.experts import ExpertPool
     from t2vla_jax.scoring import score_rollouts
 
@@ -98,6 +104,12 @@ def build_probe(cfg, env, raw_policy, stats):
             cols[f"length/{hname}"] = n_valid * chunk
             for tname, x in terms.items():
                 cols[f"confidence/{tname}/{hname}"] = trainer.confidence(x, mask)
+        # group consensus (t2vla_jax.consensus) over the horizons that do not read success
+        grip = rec["action"][..., GRIPPER_DIM:GRIPPER_DIM + 1]
+        for hname in CONSENSUS_HORIZONS:
+            steps = jnp.minimum(horizons[hname] * chunk, rec["ee"].shape[1])
+            for cname, v in consensus_columns(rec["ee"], grip, steps, valid, t.group_size).items():
+                cols[f"consensus/{cname}/{hname}"] = v
         # the similarity variants, each with its own pool; experts elected by the trainer's confidence
         new_pools = {}
         for name, (space, sim, norm) in SIMILARITY_VARIANTS.items():
@@ -287,8 +299,10 @@ def main(argv=None) -> int:
         results[f"{temp:g}"] = report(cols, n_boot=args.boot, seed=cfg.seed)
         rep = results[f"{temp:g}"]
         meta[f"{temp:g}"] = {"best_confidence": best_variant(rep, "confidence/"),
-                             "best_similarity": best_variant(rep, "similarity/")}
+                             "best_similarity": best_variant(rep, "similarity/"),
+                             "best_consensus": best_variant(rep, "consensus/")}
         for name in (meta[f"{temp:g}"]["best_confidence"], meta[f"{temp:g}"]["best_similarity"],
+                     meta[f"{temp:g}"]["best_consensus"],
                      "confidence/trainer", "advantage/trainer"):
             if name:
                 r = rep[name]

@@ -141,6 +141,7 @@ def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
             for hor in ("robot_stop", "fixed", "first_success"):
                 assert f"confidence/{tok}@{temp}/{hor}" in names
     assert {f"similarity/{v}" for v in diagnose.SIMILARITY_VARIANTS} <= names
+    assert {f"consensus/endpoint_density/{h}" for h in diagnose.CONSENSUS_HORIZONS} <= names
     assert all(np.asarray(v).shape == (n,) for v in ref.values())
     # the variants are live: log-probs at T = 1 are not the ones at T = 1.6, the fixed horizon is the whole run
     assert not np.allclose(ref["confidence/acted_sign@T/fixed"], ref["confidence/acted_sign@T1/fixed"])

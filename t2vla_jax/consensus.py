@@ -1,0 +1,79 @@
+"""Group consensus: how typical a rollout is among the other rollouts of its group (same task, same
+initial state), a self-reward candidate in the spirit of majority voting at test time. If a policy
+succeeds in few ways that resemble each other and fails in many different ways, its successful rollouts
+sit where the group is densest. Only what the policy produced or sensed enters (the end-effector path
+from proprioception, the gripper command); never the environment's reward or success.
+
+Rollouts are laid out group by group (``Trainer._start_states``: index = group * group_size + member).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from t2vla_jax.dtw import minmax_normalize, pairwise_similarity
+
+
+def end_points(feats, n_steps):
+    """(N, F) the features at the last step of each rollout's horizon (``n_steps`` (N,), at least 1)."""
+    idx = jnp.clip(n_steps - 1, 0, feats.shape[1] - 1)
+    return jnp.take_along_axis(feats, idx[:, None, None], axis=1)[:, 0]
+
+
+def group_members(x, group_size: int):
+    """(N, K, ...) the K rollouts of each rollout's group (itself included)."""
+    n = x.shape[0]
+    return x.reshape((n // group_size, group_size) + x.shape[1:])[jnp.arange(n) // group_size]
+
+
+def _others(valid, group_size: int):
+    """(N, K) bool: the valid members of each rollout's group other than itself."""
+    n = valid.shape[0]
+    own = jnp.arange(n) % group_size
+    return group_members(valid, group_size) & (jnp.arange(group_size)[None] != own[:, None])
+
+
+def endpoint_consensus(points, valid, group_size: int):
+    """(mean_distance, density), each (N,), higher = more typical of the group.
+
+    ``mean_distance`` is minus the mean Euclidean distance from a rollout's end point to the other valid
+    rollouts' of its group; ``density`` the mean Gaussian kernel between them, with the group's median
+    pairwise distance as bandwidth (so the scale is the group's own, and one far-off rollout does not set
+    it). A group with fewer than two valid rollouts scores 0.
+    """
+    others = _others(valid, group_size)
+    dist = jnp.linalg.norm(points[:, None] - group_members(points, group_size), axis=-1)  # (N, K)
+    count = jnp.maximum(others.sum(-1), 1)
+    mean_distance = -jnp.where(others, dist, 0.0).sum(-1) / count
+    # the group's bandwidth: median of its members' distances to the other members
+    per_group = jnp.where(others, dist, jnp.nan).reshape(-1, group_size * group_size)
+    h = jnp.nanmedian(per_group, axis=-1)
+    h = jnp.where(jnp.isfinite(h) & (h > 0), h, 1.0)[jnp.arange(points.shape[0]) // group_size]
+    kernel = jnp.exp(-0.5 * jnp.square(dist / h[:, None]))
+    density = jnp.where(others, kernel, 0.0).sum(-1) / count
+    alone = others.sum(-1) == 0
+    return jnp.where(alone, 0.0, mean_distance), jnp.where(alone, 0.0, density)
+
+
+def trajectory_consensus(feats, n_steps, valid, group_size: int, metric: str = "dtw"):
+    """(N,) the mean similarity (Eq. 9's ``1 / (1 + D / max length)``) of a rollout's path over its
+    horizon to the other valid rollouts' of its group; features min-max scaled over the batch first."""
+    norm = minmax_normalize(feats, n_steps)
+    sims = pairwise_similarity(norm, n_steps, group_members(norm, group_size), group_members(n_steps, group_size),
+                               metric=metric)
+    others = _others(valid, group_size)
+    return jnp.where(others, sims, 0.0).sum(-1) / jnp.maximum(others.sum(-1), 1)
+
+
+def consensus_columns(rec_ee, gripper, n_steps, valid, group_size: int) -> dict:
+    """The consensus scores diagnose reports for one horizon: end point (position) by mean distance and by
+    kernel density, end point with the gripper's command, and the DTW similarity of the paths."""
+    pos = end_points(rec_ee, n_steps)
+    grip = end_points(gripper, n_steps)
+    meand, dens = endpoint_consensus(pos, valid, group_size)
+    # the gripper's command (+-1) at the scale of a few centimetres, so neither term swamps the other
+    _, dens_g = endpoint_consensus(jnp.concatenate([pos, 0.02 * grip], axis=-1), valid, group_size)
+    path = jnp.concatenate([rec_ee, gripper], axis=-1)
+    return {"endpoint_distance": meand, "endpoint_density": dens, "endpoint_gripper_density": dens_g,
+            "path_dtw": trajectory_consensus(path, n_steps, valid, group_size)}
+
