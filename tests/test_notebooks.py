@@ -22,8 +22,10 @@ SMALL = {
     "01_quickstart.ipynb": {"TASKS": ["next_to_green_box"], "N_INITS": 2, "VIDEO_SIZE": 48, "FRAME_STRIDE": 8},
     "02_reward_step_by_step.ipynb": {"TASKS": ["next_to_green_box", "on_green_box"], "GROUPS": 2, "GROUP_SIZE": 2,
                                      "MAX_STEPS": 64, "POOL_BATCHES": 1},
+    # one arm: the notebook loops over ARMS, so one runs every line (the oracle's reward has its own tests)
     "03_test_time_rl.ipynb": {"TASKS": ["next_to_green_box"], "EPOCHS": 1, "GROUPS": 2, "GROUP_SIZE": 2,
-                              "MINIBATCHES": 1, "EVAL_INITS": 1, "EVAL_EVERY": 1, "MAX_STEPS": 48, "VIDEOS": 0},
+                              "MINIBATCHES": 1, "EVAL_INITS": 1, "EVAL_EVERY": 1, "MAX_STEPS": 48, "VIDEOS": 0,
+                              "ARMS": {"t2vla": "reward.mode=t2vla"}},
     "04_bring_your_own.ipynb": {"OTHER_TASKS": [], "WIDTH": 16, "DEMOS_PER_TASK": 1, "SFT_STEPS": 4,
                                 "SFT_BATCH": 8, "EPOCHS": 1, "GROUPS": 1, "GROUP_SIZE": 2},
 }

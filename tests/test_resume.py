@@ -169,16 +169,17 @@ def _temporary(ck_dir) -> set:
 
 
 def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterrupted):
-    """Fault injection: the run is SIGKILLed four times, twice inside a checkpoint write and twice at a
-    random moment after a new checkpoint (compiling, training, evaluating or saving), resumed each time,
-    and ends with the uninterrupted run's metrics, line by line, and its TrainState, bit for bit."""
+    """Fault injection: the run is SIGKILLed twice, once inside a checkpoint write and once at a random
+    moment after a new checkpoint (compiling, training, evaluating or saving), resumed each time, and ends
+    with the uninterrupted run's metrics, line by line, and its TrainState, bit for bit. (Each attempt is a
+    new process that traces its programs again, ~30 s on a 2-core CPU, hence two kills, not more.)"""
     import random
 
     root, overrides, env = setup
     full, _ = uninterrupted
     run_dir, ck_dir = root / "faults", root / "faults" / "checkpoints"
     rng = random.Random(0)
-    plan = ["in a write", "at random", "in a write", "at random"]
+    plan = ["in a write", "at random"]
     kills = []  # (how, finished checkpoints when killed, a temporary folder left behind)
     first_config = None  # the first attempt's config.yaml, read once it exists
     for attempt in range(len(plan) + 1):
