@@ -12,6 +12,10 @@ import numpy as np
 from flax import struct
 
 GRIPPER_DIM = 6
+# ``varies`` of the scripted experts' demonstrations on every suite: they never roll or pitch the gripper,
+# and the gripper is binary. The pipeline compiles the TTRL stage's programs before the demos exist with this
+# prediction (``placeholder``); where the demos say otherwise, the stage compiles its programs again.
+EXPERT_VARIES = (True, True, True, False, False, True, False)
 
 
 @struct.dataclass
@@ -30,6 +34,19 @@ class ActionStats:
         varies[gripper_dim] = False
         low[gripper_dim], high[gripper_dim] = -1.0, 1.0
         return cls(low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32), varies=jnp.asarray(varies))
+
+    @classmethod
+    def placeholder(cls, varies=EXPERT_VARIES) -> "ActionStats":
+        """Statistics of the right shapes and ``varies`` but no data (low -1, high 1): what programs that take
+        the statistics as an argument (``StatsBound``) are compiled with before the data exist."""
+        n = len(varies)
+        return cls(low=-jnp.ones((n,), jnp.float32), high=jnp.ones((n,), jnp.float32),
+                   varies=jnp.asarray(np.asarray(varies, bool)))
+
+    def same_layout(self, other: "ActionStats") -> bool:
+        """Whether ``other`` has the same constant dimensions, which fix the scored tokens (``varies``):
+        a program built for one serves the other's values."""
+        return np.array_equal(np.asarray(self.varies), np.asarray(other.varies))
 
     def to_json(self) -> dict:
         return {"low": np.asarray(self.low).tolist(), "high": np.asarray(self.high).tolist(),
@@ -53,3 +70,22 @@ class ActionStats:
         out = jnp.where(self.varies, scaled, self.low)
         grip = jnp.where(a[..., GRIPPER_DIM] > 0, 1.0, -1.0)
         return out.at[..., GRIPPER_DIM].set(grip)
+
+
+class StatsBound:
+    """A jitted ``fn(x, stats, *rest)`` called as ``fn(x, *rest)`` with the statistics held here.
+
+    The statistics are a traced argument of the compiled program, not constants baked into it, so one program
+    serves any values of the same layout: the pipeline compiles the evaluation and the epoch while the demos
+    that give the statistics are still being recorded, then sets ``stats``. ``lower`` lowers with them, for
+    compiling ahead of time.
+    """
+
+    def __init__(self, fn, stats: ActionStats):
+        self._fn, self.stats = fn, stats
+
+    def __call__(self, x, *rest, **kw):
+        return self._fn(x, self.stats, *rest, **kw)
+
+    def lower(self, x, *rest, **kw):
+        return self._fn.lower(x, self.stats, *rest, **kw)

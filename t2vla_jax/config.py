@@ -109,7 +109,12 @@ class EvalConfig:
 
 @dataclasses.dataclass
 class RewardConfig:
-    mode: str = "t2vla"  # t2vla, local_only, global_only, raw_confidence, env_success (oracle) or random (control)
+    # t2vla, local_only, global_only, raw_confidence, consensus, env_success (oracle) or random (control)
+    mode: str = "t2vla"
+    # mode "consensus": the agreement score rewarded (consensus.CONSENSUS_SCORES): path_dtw (the mean DTW
+    # similarity of the end-effector path to the group's others), endpoint_distance, endpoint_density,
+    # endpoint_gripper_density (of where the path ends)
+    consensus: str = "path_dtw"
     fusion: str = "minmax"  # fusion weight w: minmax (Eq. 11), static, max_routing, amf, sigmoid, zscore
     similarity: str = "dtw"  # dtw (Eq. 8) or euclidean
     normalization: str = "per_task"  # action bounds for DTW: per_task (batch + pool) or fixed [-1, 1]
@@ -352,6 +357,7 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.policies.flow import FLOW_CONFIDENCES, FLOW_EXPERTS
     from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
     from t2vla_jax.scoring import NORMALIZATIONS, POOL_INSERTS, SIMILARITIES
+    from t2vla_jax.consensus import CONSENSUS_SCORES
     from t2vla_jax.grpo import LOSS_AGGS
 
     _choice("stage", cfg.stage, STAGES)
@@ -435,6 +441,7 @@ def validate(cfg: Config) -> Config:
     _choice("reward.kl_reduce", r.kl_reduce, KL_REDUCTIONS)
     _bool("reward.per_batch_advantage", r.per_batch_advantage)
     _float("reward.random_p", r.random_p, 0, 1)
+    _choice("reward.consensus", r.consensus, CONSENSUS_SCORES)
     _choice("reward.space", r.space, tuple(SIMILARITY_SPACES))
     _choice("reward.pool_insert", r.pool_insert, POOL_INSERTS)
     _bool("reward.length_neutral", r.length_neutral)

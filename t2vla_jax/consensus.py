@@ -65,6 +65,10 @@ def trajectory_consensus(feats, n_steps, valid, group_size: int, metric: str = "
     return jnp.where(others, sims, 0.0).sum(-1) / jnp.maximum(others.sum(-1), 1)
 
 
+# The scores ``reward.mode: consensus`` can reward with (``reward.consensus``); ``consensus_columns`` has them all.
+CONSENSUS_SCORES = ("path_dtw", "endpoint_distance", "endpoint_density", "endpoint_gripper_density")
+
+
 def consensus_columns(rec_ee, gripper, n_steps, valid, group_size: int) -> dict:
     """The consensus scores diagnose reports for one horizon: end point (position) by mean distance and by
     kernel density, end point with the gripper's command, and the DTW similarity of the paths."""
@@ -77,3 +81,12 @@ def consensus_columns(rec_ee, gripper, n_steps, valid, group_size: int) -> dict:
     return {"endpoint_distance": meand, "endpoint_density": dens, "endpoint_gripper_density": dens_g,
             "path_dtw": trajectory_consensus(path, n_steps, valid, group_size)}
 
+
+def consensus_reward(name: str, rec_ee, gripper, n_steps, valid, group_size: int):
+    """(N,) the consensus score ``name`` (``CONSENSUS_SCORES``) a rollout is rewarded with under
+    ``reward.mode: consensus``: majority voting's analogue, the rollout's agreement with its group."""
+    if name not in CONSENSUS_SCORES:
+        raise ValueError(f"reward.consensus must be one of {list(CONSENSUS_SCORES)}, got {name!r}")
+    if name == "path_dtw":
+        return trajectory_consensus(jnp.concatenate([rec_ee, gripper], axis=-1), n_steps, valid, group_size)
+    return consensus_columns(rec_ee, gripper, n_steps, valid, group_size)[name]

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.tasks import state_offset
+from t2vla_jax.actions import StatsBound
 from t2vla_jax.policies.base import check_execute, executed_actions
 from t2vla_jax.rollout import horizon_chunks, rollout, success_within
 
@@ -40,7 +41,9 @@ def video_episodes(n_tasks: int, n_inits: int, n_videos: int) -> list[int]:
 def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0,
                    sample: bool = False, execute: int | None = None, states: str = "evaluation"):
     """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
-    episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i).
+    episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i). ``stats`` is
+    the program's argument, not a constant in it: ``evaluate.stats = other`` (same ``varies``) reuses the
+    compiled program (``actions.StatsBound``).
 
     ``states`` names the set of fixed initial states (``envs.tasks.STATE_SET_OFFSETS``): "evaluation"
     for reported numbers, "selection" for everything that chooses; ``evaluate(..., offset=...)`` takes
@@ -58,7 +61,7 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     video_idx = jnp.asarray(video_episodes(n_tasks, n_inits, n_videos), jnp.int32)
 
     @jax.jit
-    def evaluate(params, temperature=1.0, key=jax.random.PRNGKey(0), offset=state_offset(states)):
+    def evaluate(params, stats, temperature=1.0, key=jax.random.PRNGKey(0), offset=state_offset(states)):
         keys = jax.random.split(jax.random.PRNGKey(0), tasks.shape[0])  # unused: the inits are fixed
         state = jax.vmap(env.reset_to)(keys, tasks, inits + offset)
         _, rec = rollout(env, policy, params, stats, state, key, n_chunks=n_chunks, greedy=not sample,
@@ -71,7 +74,7 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
         qpos = rec["qpos"][video_idx] if n_videos > 0 else None
         return success, first, qpos
 
-    return evaluate
+    return StatsBound(evaluate, stats)  # the statistics are an argument: see actions.StatsBound
 
 
 def summarize(success: np.ndarray, task_names, n_inits: int, suite: str) -> dict:

@@ -2,14 +2,17 @@
 
 On CPU the pipeline's three MJX programs (the experts' demos, the evaluation, the TTRL epoch) each take
 20-40 s to trace and compile, and execution uses one core (the deadlock workaround in ``_platform``), so
-the second core is idle while SFT trains. Once the demos exist, every input of the TTRL stage but the SFT
-weights is known (the action statistics come from the demos; the weights' shapes from ``params_like``), so
-the evaluator and the epoch can be lowered and compiled ahead of time from abstract arguments. JAX keeps
-the compiled executables in its in-memory caches, keyed on the jitted function and the argument types:
-the stage's first real calls of the *same* function objects then run without compiling.
+the second core is idle while the demos are recorded and SFT trains. The TTRL stage's programs take the
+action statistics as an argument (``actions.StatsBound``) and the weights' shapes come from
+``params_like``, so the evaluator and the epoch can be lowered and compiled from abstract arguments before
+the demos exist; only the statistics' layout (which action dimensions are constant) is fixed in them, and
+it is predicted (``actions.EXPERT_VARIES``). JAX keeps the compiled executables in its in-memory caches,
+keyed on the jitted function and the argument types: the stage's first real calls of the *same* function
+objects then run without compiling.
 
 ``start`` returns the objects the TTRL stage must use (``Prepared``); ``Prepared.matches`` checks that the
-stage's base is the one they were built for (else the stage builds its own and compiles as usual).
+stage's base has the layout they were built for and ``adopt`` hands them its statistics (else the stage
+builds its own programs and compiles as usual).
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ import dataclasses
 import threading
 
 import jax
-import numpy as np
 
 
 @dataclasses.dataclass
@@ -35,9 +37,17 @@ class Prepared:
     _epoch_ready: concurrent.futures.Future
 
     def matches(self, stats) -> bool:
-        """Whether the base's action statistics are those the programs were compiled with."""
-        return all(np.array_equal(np.asarray(getattr(self.stats, f)), np.asarray(getattr(stats, f)))
-                   for f in ("low", "high", "varies"))
+        """Whether the programs serve the base's action statistics: the same constant dimensions (the values
+        are the programs' arguments, ``actions.StatsBound``)."""
+        return self.stats.same_layout(stats)
+
+    def adopt(self, stats) -> None:
+        """Run the programs with ``stats`` (``matches(stats)`` must hold)."""
+        self.evaluator.stats = stats
+        if self.sampler is not None:
+            self.sampler.stats = stats
+        self.trainer.use_stats(stats)
+        self.stats = stats
 
     def wait_evaluators(self) -> None:
         self._evaluators_ready.result()  # re-raises what failed in the thread

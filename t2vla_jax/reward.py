@@ -2,7 +2,7 @@
 alternatives) and the KL penalty (Eq. 12); plus the baselines' rewards behind one selector.
 
 The self-reward modes take only similarities, pool validity, weights and (for ``raw_confidence``) the
-policy's own confidence. The environment's success enters only in ``env_success`` mode, the oracle
+policy's own confidence or (for ``consensus``) the rollouts' agreement within their group. The environment's success enters only in ``env_success`` mode, the oracle
 baseline, and passing it to any other mode is an error: the self-reward path cannot read it by accident.
 """
 
@@ -17,7 +17,7 @@ from t2vla_jax.experts import pool_statistics
 Array = jax.Array
 
 FUSION_STRATEGIES = ("minmax", "static", "max_routing", "amf", "sigmoid", "zscore")
-REWARD_MODES = ("t2vla", "local_only", "global_only", "raw_confidence", "env_success", "random")
+REWARD_MODES = ("t2vla", "local_only", "global_only", "raw_confidence", "consensus", "env_success", "random")
 # How Eq. 12 reduces the per-step KL over a rollout: "sum" as the paper writes it, or "mean" over the
 # effective horizon (length-normalised like the confidence, Eq. 3). The sum grows with the rollout's length
 # and, over 100 epochs on spatial, reached three times the batch spread of the similarity reward
@@ -102,6 +102,7 @@ def hybrid_reward(
     confidence: Array | None = None,
     env_success: Array | None = None,
     random_reward: Array | None = None,
+    consensus: Array | None = None,
 ) -> Array:
     """The trajectory reward before the KL penalty, for T²VLA and the baselines, by ``mode``.
 
@@ -110,7 +111,9 @@ def hybrid_reward(
       sim_pool: (N, K) similarity to each entry of its task's pool; pool_valid (N, K) marks real entries.
       w: (N,) fusion weight of the rollout's task (``fusion_weight``).
       mode: ``t2vla`` (Eq. 10), ``local_only`` (w = 1), ``global_only`` (w = 0), ``raw_confidence``
-        (the rollout's own confidence, Appendix F; needs ``confidence``), ``env_success`` (the oracle,
+        (the rollout's own confidence, Appendix F; needs ``confidence``), ``consensus`` (the rollout's
+        agreement with the other rollouts of its group, ``t2vla_jax.consensus``; needs ``consensus``; not
+        in the paper), ``env_success`` (the oracle,
         SimpleVLA-RL's binary reward; needs ``env_success``) or ``random`` (the control arm: rewards drawn
         independently of the rollouts; needs ``random_reward``).
     Raises:
@@ -130,6 +133,10 @@ def hybrid_reward(
         if confidence is None:
             raise ValueError("reward mode 'raw_confidence' needs confidence=")
         return jnp.asarray(confidence, jnp.float32)
+    if mode == "consensus":
+        if consensus is None:
+            raise ValueError("reward mode 'consensus' needs consensus=")
+        return jnp.asarray(consensus, jnp.float32)
     if mode == "random":
         if random_reward is None:
             raise ValueError("reward mode 'random' needs random_reward=")

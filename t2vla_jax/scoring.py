@@ -109,6 +109,7 @@ def score_rollouts(
     valid: Array | None = None,
     env_success: Array | None = None,
     random_reward: Array | None = None,
+    consensus: Array | None = None,
 ) -> tuple[ExpertPool, Scores]:
     """Phases 2-4 of Algorithm 1 for a batch of N rollouts.
 
@@ -123,6 +124,8 @@ def score_rollouts(
       valid: optional (N,) rollouts to use (default all).
       env_success: (N,) success flags, only for ``cfg.mode == "env_success"`` (the oracle).
       random_reward: (N,) rewards drawn independently of everything, only for ``cfg.mode == "random"``.
+      consensus: (N,) each rollout's agreement with its group (``t2vla_jax.consensus``), only for
+        ``cfg.mode == "consensus"``.
     Returns:
       The updated pool and the ``Scores``.
     """
@@ -164,7 +167,7 @@ def score_rollouts(
     w = w_task[task_ids]
     pool_valid = ref_pool.valid[task_ids]
     r_sim = hybrid_reward(sim_local, sim_pool, pool_valid, w, mode=cfg.mode, confidence=confidence,
-                          env_success=env_success, random_reward=random_reward)
+                          env_success=env_success, random_reward=random_reward, consensus=consensus)
     # Eq. 12.
     kl_pen = jax.vmap(lambda k, m: kl_penalty(k, m, kl_coef, cfg.kl_reduce))(kl_per_step, step_mask)
     reward = r_sim - kl_pen

@@ -67,23 +67,25 @@ def run(cfg):
             say(f"[sft] resume=true: skipped, keeping the SFT policy in {cfg.sft_dir}")
         else:
             env = stages.make_env(cfg)
+            prepared = _precompile(cfg, env)  # compiles on the idle core while the demos and SFT run
             data = stages.run_demos(cfg, env)
-            prepared = _precompile(cfg, env, data)
             stages.run_sft(cfg, data)
         run_ttrl(cfg, prepared)
     say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
     return cfg
 
 
-def _precompile(cfg, env, data):
-    """The TTRL stage's programs, compiling on the idle core while SFT trains (``precompile``)."""
+def _precompile(cfg, env):
+    """The TTRL stage's programs, compiling on the idle core while the demos are recorded and SFT trains
+    (``precompile``), for the action statistics' predicted layout; the demos' values are handed over after."""
     from envs.env import observation_spec
-    from t2vla_jax import demos, precompile
+    from t2vla_jax import precompile
+    from t2vla_jax.actions import ActionStats
 
-    prepared = precompile.start(cfg, env, demos.action_stats(data),
+    prepared = precompile.start(cfg, env, ActionStats.placeholder(),
                                 observation_spec(cfg.env.image_size, cfg.env.wrist_camera))
     if prepared is not None:
-        say("[ttrl] compiling the evaluation and the epoch in the background while SFT trains")
+        say("[ttrl] compiling the evaluation and the epoch in the background while the demos and SFT run")
     return prepared
 
 

@@ -22,8 +22,9 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from envs.tasks import state_offset
-from t2vla_jax.actions import GRIPPER_DIM
+from t2vla_jax.actions import GRIPPER_DIM, StatsBound
 from t2vla_jax.confidence import discrete_confidence, flow_confidence
+from t2vla_jax.consensus import consensus_reward
 from t2vla_jax.experts import ExpertPool
 from t2vla_jax.grpo import AdaptiveKLController, clipped_surrogate
 from t2vla_jax.policies.base import executed_actions
@@ -252,7 +253,18 @@ class Trainer:
         self.random_reward = cfg.reward.mode == "random"
         self.state_offset = state_offset(cfg.env.states)
         self.optimizer = make_optimizer(t, t.epochs * t.update_epochs * t.minibatches)
-        self.epoch = jax.jit(self._epoch)
+        # the action statistics are the compiled epoch's argument (actions.StatsBound): ``use_stats`` swaps
+        # in other values of the same layout without compiling again
+        self.epoch = StatsBound(jax.jit(lambda state, stats, success_transform=0: self._epoch(
+            state, success_transform, stats)), stats)
+
+    def use_stats(self, stats) -> None:
+        """Run with ``stats`` from now on (the same constant dimensions as the trainer was built with, which
+        fix the scored tokens)."""
+        if not self.stats.same_layout(stats):
+            raise ValueError(f"action statistics with constant dimensions {list(map(bool, stats.varies))} cannot "
+                             f"replace {list(map(bool, self.stats.varies))}: build a new Trainer")
+        self.stats = self.epoch.stats = stats
 
     # ---------------------------------------------------------------------------------------------
     def init_state(self, params, seed: int) -> TrainState:
@@ -354,12 +366,13 @@ class Trainer:
         (params, opt_state), diags = jax.lax.scan(step, (state.params, state.opt_state), batches)
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, diags)
 
-    def rollout_phase(self, state: TrainState, success_transform=0):
+    def rollout_phase(self, state: TrainState, success_transform=0, stats=None):
         """Phase 1: sample the groups and roll them out; the effective horizons."""
         t, chunk = self.t, self.chunk
         _, k_start, k_roll, _, k_noise = epoch_keys(state.rng)
         start, task_ids, group_ids, init_ids = self._start_states(k_start)
-        _, rec = rollout(self.env, self.policy, state.params, self.stats, start, k_roll, n_chunks=self.n_chunks,
+        stats = self.stats if stats is None else stats
+        _, rec = rollout(self.env, self.policy, state.params, stats, start, k_roll, n_chunks=self.n_chunks,
                          temperature=t.temperature, ref_params=state.ref_params)
         rec["success"] = perturb_success(rec["success"], success_transform, k_noise)  # monitoring / oracle only
         rec = sanitize_rollouts(rec)
@@ -384,11 +397,16 @@ class Trainer:
         if self.random_reward:  # the control arm: independent of the rollouts and of everything the env says
             key = jax.random.fold_in(epoch_keys(state.rng)[4], 1)
             random_reward = jax.random.bernoulli(key, self.cfg.reward.random_p, lengths.shape).astype(jnp.float32)
+        consensus = None
+        if self.cfg.reward.mode == "consensus":  # the rollouts' agreement within their group, over the horizon
+            consensus = consensus_reward(self.cfg.reward.consensus, rec["ee"],
+                                         rec["action"][..., GRIPPER_DIM:GRIPPER_DIM + 1], lengths, rec["valid"],
+                                         self.t.group_size)
         pool, s = score_rollouts(self.scoring, state.pool, similarity_features(rec, self.cfg.reward.space),
                                  lengths, conf, rec["task_ids"],
                                  rec["group_ids"], kl_steps, state.kl.value, state.epoch, n_groups=self.t.groups,
                                  valid=rec["valid"], env_success=env_success if self.oracle else None,
-                                 random_reward=random_reward)
+                                 random_reward=random_reward, consensus=consensus)
         return pool, s, {"lengths": lengths, "chunk_mask": chunk_mask, "env_success": env_success, "conf": conf,
                          "outcome": outcome, "terms": terms, "pool_valid": pool.valid[rec["task_ids"]]}
 
@@ -396,9 +414,9 @@ class Trainer:
         k_upd = epoch_keys(state.rng)[3]
         return self._update(state, rec, chunk_mask, advantages, k_upd)
 
-    def _epoch(self, state: TrainState, success_transform=0):
+    def _epoch(self, state: TrainState, success_transform=0, stats=None):
         t = self.t
-        rec = self.rollout_phase(state, success_transform)
+        rec = self.rollout_phase(state, success_transform, stats)
         pool, s, aux = self.scoring_phase(state, rec)
         lengths, chunk_mask, env_success, conf = aux["lengths"], aux["chunk_mask"], aux["env_success"], aux["conf"]
         params, opt_state, diag = self.update_phase(state, rec, chunk_mask, s.advantage)

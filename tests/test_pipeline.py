@@ -14,6 +14,7 @@ import pytest
 import t2vla_jax  # noqa: F401
 from envs.env import make_suite
 from t2vla_jax import checkpoint, demos, evaluate, precompile, sft, ttrl
+from t2vla_jax.actions import ActionStats
 from t2vla_jax.config import load_config
 from t2vla_jax.policies import make_policy
 
@@ -237,11 +238,14 @@ def base(data):
 @pytest.fixture(scope="module")
 def prepared(env, base):
     """The evaluator and the trainer as the pipeline builds them (``precompile.start``: compiled in a thread
-    from abstract arguments), and the XLA compilations their first real calls caused."""
+    from abstract arguments, before the demos give the action statistics, which are then handed over), and
+    the XLA compilations their first real calls caused."""
     cfg, policy, params, stats = base
-    prep = precompile.start(cfg, env, stats, _obs_spec())
+    prep = precompile.start(cfg, env, ActionStats.placeholder(np.asarray(stats.varies)), _obs_spec())
     prep.wait_evaluators()
     prep.wait_epoch()
+    assert prep.matches(stats)
+    prep.adopt(stats)
     state = prep.trainer.init_state(params, 0)
     compiles = []
 
@@ -262,9 +266,13 @@ def prepared(env, base):
 def test_precompiled_evaluator_and_epoch_run_without_compiling(prepared, base):
     prep, _, compiles, _ = prepared
     assert compiles == []  # a mismatch of any argument's type, weak type or sharding would recompile here
-    assert prep.matches(base[3])
-    other = type(base[3])(low=base[3].low - 1.0, high=base[3].high, varies=base[3].varies)
-    assert not prep.matches(other)  # another base's statistics: the stage builds its own programs
+    stats = base[3]
+    assert prep.stats is stats and prep.trainer.stats is stats and prep.evaluator.stats is stats
+    assert prep.matches(type(stats)(low=stats.low - 1.0, high=stats.high, varies=stats.varies))  # values: arguments
+    other = type(stats)(low=stats.low, high=stats.high, varies=~stats.varies)
+    assert not prep.matches(other)  # other constant dimensions: the stage builds its own programs
+    with pytest.raises(ValueError, match="constant dimensions"):
+        prep.trainer.use_stats(other)
 
 
 def test_evaluator(env, base, prepared):
@@ -287,6 +295,11 @@ def test_sampling_evaluator_temperature_and_key_are_live(env, base):
     np.testing.assert_allclose(cold[0], cold[1], atol=1e-6)
     hot = [np.asarray(run(params, 1.6, k)[2]) for k in (k1, k2)]
     assert np.abs(hot[0] - hot[1]).max() > 1e-3
+    # the action statistics are the program's argument: other values move the robot, with no new compile
+    compiled = run._fn._cache_size()
+    run.stats = type(stats)(low=stats.low - 0.5, high=stats.high + 0.5, varies=stats.varies)
+    moved = np.asarray(run(params, 1.6, k1)[2])
+    assert run._fn._cache_size() == compiled and np.abs(moved - hot[0]).max() > 1e-3
 
 
 @pytest.fixture(scope="module")

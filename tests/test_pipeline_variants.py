@@ -41,8 +41,8 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
     over the end-effector path, confidence scored by the frozen SFT policy; for the discrete policy the
     length-neutral advantage under the robot-stops horizon and the confidence of the first chunk only, for
-    the flow policy the fixed horizon and the
-    policy-dependent ``draws`` confidence): corrupting
+    the flow policy the fixed horizon, the policy-dependent ``draws`` confidence and the group-consensus
+    reward (``reward.mode: consensus``)): corrupting
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
     first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
     cfg, policy, params, stats = base
@@ -51,7 +51,8 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.temperature": 1.6, "ttrl.idle_chunks": 1,
              "ttrl.confidence_policy": "reference"}
     if kind == "flow":
-        extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2})
+        extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2,
+                      "reward.mode": "consensus"})
     else:  # the robot-stops horizon here, so that the length-neutral advantage sees lengths vary
         extra.update({"ttrl.confidence_temperature": "one", "ttrl.horizon": "robot_stop",
                       "reward.length_neutral": True, "ttrl.confidence_chunks": 1})

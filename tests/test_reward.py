@@ -133,3 +133,14 @@ def test_random_mode_is_the_drawn_reward_and_reads_nothing_else():
     with pytest.raises(ValueError, match="must not be given env_success"):
         hybrid_reward(sim, pool, valid, w, mode="random", random_reward=drawn, env_success=drawn > 0)
     assert "random" in CONTROL_MODES and "random" not in SELF_REWARD_MODES
+
+
+def test_consensus_mode_is_the_group_agreement_and_refuses_env_success():
+    sim, pool, valid, w = jnp.array([0.2, 0.9]), jnp.zeros((2, 1)), jnp.zeros((2, 1), bool), jnp.array([0.5, 0.5])
+    agreement = jnp.array([0.7, 0.1])
+    out = hybrid_reward(sim, pool, valid, w, mode="consensus", consensus=agreement)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(agreement))
+    with pytest.raises(ValueError, match="consensus="):
+        hybrid_reward(sim, pool, valid, w, mode="consensus")
+    with pytest.raises(ValueError, match="self-reward"):
+        hybrid_reward(sim, pool, valid, w, mode="consensus", consensus=agreement, env_success=agreement > 0.5)

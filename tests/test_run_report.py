@@ -73,7 +73,7 @@ class _StubTrainer(ttrl.Trainer):
 
         self.epoch = epoch
 
-    def rollout_phase(self, state, success_transform=0):
+    def rollout_phase(self, state, success_transform=0, stats=None):
         n, c = self.n_rollouts, self.n_chunks
         # rollouts told apart by x (else the advantages cancel); x = 0 for all from BAD_EPOCH on
         obs = {"x": jnp.where(state.epoch >= BAD_EPOCH, 0.0, 1.0) * jnp.broadcast_to(1.0 + jnp.arange(n)[:, None], (n, c))}
