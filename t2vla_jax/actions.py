@@ -12,10 +12,6 @@ import numpy as np
 from flax import struct
 
 GRIPPER_DIM = 6
-# ``varies`` of the scripted experts' demonstrations on every suite: they never roll or pitch the gripper,
-# and the gripper is binary. The pipeline compiles the TTRL stage's programs before the demos exist with this
-# prediction (``placeholder``); where the demos say otherwise, the stage compiles its programs again.
-EXPERT_VARIES = (True, True, True, False, False, True, False)
 
 
 @struct.dataclass
@@ -36,7 +32,7 @@ class ActionStats:
         return cls(low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32), varies=jnp.asarray(varies))
 
     @classmethod
-    def placeholder(cls, varies=EXPERT_VARIES) -> "ActionStats":
+    def placeholder(cls, varies) -> "ActionStats":
         """Statistics of the right shapes and ``varies`` but no data (low -1, high 1): what programs that take
         the statistics as an argument (``StatsBound``) are compiled with before the data exist."""
         n = len(varies)
@@ -76,9 +72,8 @@ class StatsBound:
     """A jitted ``fn(x, stats, *rest)`` called as ``fn(x, *rest)`` with the statistics held here.
 
     The statistics are a traced argument of the compiled program, not constants baked into it, so one program
-    serves any values of the same layout: the pipeline compiles the evaluation and the epoch while the demos
-    that give the statistics are still being recorded, then sets ``stats``. ``lower`` lowers with them, for
-    compiling ahead of time.
+    serves any values of the same layout (``ActionStats.same_layout``): set ``stats`` and call again, nothing
+    compiles. ``lower`` lowers with them, for compiling ahead of time.
     """
 
     def __init__(self, fn, stats: ActionStats):

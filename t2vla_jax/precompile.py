@@ -2,13 +2,13 @@
 
 On CPU the pipeline's three MJX programs (the experts' demos, the evaluation, the TTRL epoch) each take
 20-40 s to trace and compile, and execution uses one core (the deadlock workaround in ``_platform``), so
-the second core is idle while the demos are recorded and SFT trains. The TTRL stage's programs take the
-action statistics as an argument (``actions.StatsBound``) and the weights' shapes come from
-``params_like``, so the evaluator and the epoch can be lowered and compiled from abstract arguments before
-the demos exist; only the statistics' layout (which action dimensions are constant) is fixed in them, and
-it is predicted (``actions.EXPERT_VARIES``). JAX keeps the compiled executables in its in-memory caches,
-keyed on the jitted function and the argument types: the stage's first real calls of the *same* function
-objects then run without compiling.
+the second core is idle while SFT trains. Once the demos exist, every input of the TTRL stage but the SFT
+weights is known (the action statistics come from the demos; the weights' shapes from ``params_like``), so
+the evaluator and the epoch can be lowered and compiled ahead of time from abstract arguments. The
+statistics are the programs' argument (``actions.StatsBound``): only their layout (which action dimensions
+are constant) is fixed in them. JAX keeps the compiled executables in its in-memory caches, keyed on the
+jitted function and the argument types: the stage's first real calls of the *same* function objects then
+run without compiling.
 
 ``start`` returns the objects the TTRL stage must use (``Prepared``); ``Prepared.matches`` checks that the
 stage's base has the layout they were built for and ``adopt`` hands them its statistics (else the stage

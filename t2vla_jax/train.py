@@ -67,25 +67,27 @@ def run(cfg):
             say(f"[sft] resume=true: skipped, keeping the SFT policy in {cfg.sft_dir}")
         else:
             env = stages.make_env(cfg)
-            prepared = _precompile(cfg, env)  # compiles on the idle core while the demos and SFT run
             data = stages.run_demos(cfg, env)
+            prepared = _precompile(cfg, env, data)  # compiles on the idle core while SFT trains
             stages.run_sft(cfg, data)
         run_ttrl(cfg, prepared)
     say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
     return cfg
 
 
-def _precompile(cfg, env):
-    """The TTRL stage's programs, compiling on the idle core while the demos are recorded and SFT trains
-    (``precompile``), for the action statistics' predicted layout; the demos' values are handed over after."""
-    from envs.env import observation_spec
-    from t2vla_jax import precompile
-    from t2vla_jax.actions import ActionStats
+def _precompile(cfg, env, data):
+    """The TTRL stage's programs, compiling on the idle core while SFT trains (``precompile``).
 
-    prepared = precompile.start(cfg, env, ActionStats.placeholder(),
+    Started after the demos, not before: the programs take the action statistics as an argument, so they
+    could compile while the demos are recorded, but then the two compete for the interpreter and the cores
+    (the demos took 98 s instead of 47 s, and the job was no faster: docs/PERFORMANCE.md)."""
+    from envs.env import observation_spec
+    from t2vla_jax import demos, precompile
+
+    prepared = precompile.start(cfg, env, demos.action_stats(data),
                                 observation_spec(cfg.env.image_size, cfg.env.wrist_camera))
     if prepared is not None:
-        say("[ttrl] compiling the evaluation and the epoch in the background while the demos and SFT run")
+        say("[ttrl] compiling the evaluation and the epoch in the background while SFT trains")
     return prepared
 
 

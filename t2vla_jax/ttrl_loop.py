@@ -66,8 +66,8 @@ def build_programs(cfg, env, prepared=None) -> Programs:
     policy = prepared.policy if prepared is not None else make_policy(cfg.policy)
     params, stats, _ = bases.load(cfg, policy)
     if prepared is not None and not prepared.matches(stats):
-        say("[ttrl] the demos' constant action dimensions are not the predicted ones: compiling the stage's "
-            "programs again")
+        say("[ttrl] the base's constant action dimensions are not those the stage's programs were compiled for: "
+            "compiling them again")
     if prepared is not None and prepared.matches(stats):
         prepared.adopt(stats)
         reports.mark_compiled(prepared.evaluator)
@@ -150,7 +150,7 @@ def run_ttrl(cfg, prepared=None):
             prepared.wait_epoch()
             waited += time.time() - t0
             # the time the stage spent waiting for the programs compiled beside SFT: on the main job's path
-            say(f"[ttrl] epochs {start + 1}-{epochs} (the epoch compiled while the demos and SFT ran; waited {waited:.0f} s "
+            say(f"[ttrl] epochs {start + 1}-{epochs} (the epoch compiled while SFT trained; waited {waited:.0f} s "
                 f"for the background compilation) ...")
         elif start < epochs:  # the first call of the jitted epoch compiles it before it runs
             say(f"[ttrl] compiling the epoch (first call, ~1 min on CPU, less from the compilation cache), then "

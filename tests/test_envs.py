@@ -253,15 +253,16 @@ def test_expert_succeeds_on_every_task_sample(suite):
     assert len(failed) <= 1, f"expert failed on {failed}"
 
 
-def test_works_with_brax_training_wrappers(goal):
+def test_works_with_brax_training_wrappers():
     from brax.envs.wrappers.training import wrap
 
-    env = goal[0]
+    # without the camera: the wrappers see the same interface, and it compiles in a fraction of the time
+    env, _ = make_suite("goal", camera_enabled=False)
     wrapped = wrap(env, episode_length=3, action_repeat=1)  # Vmap + Episode + AutoReset
     s = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
     step = jax.jit(wrapped.step)
     for _ in range(3):
         s = step(s, jnp.zeros((2, 7)))
-    assert s.obs["image"].shape == (2, IMG, IMG, 3)
+    assert s.obs["proprio"].shape == (2, 6) and "image" not in s.obs
     assert s.done.tolist() == [1.0, 1.0]  # the episode wrapper's horizon
     assert "success" in s.metrics

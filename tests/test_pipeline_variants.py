@@ -1,5 +1,5 @@
-"""The T²VLA epoch's variants and modes on tiny CPU shapes: executing half of each chunk, the self-reward
-switches' no-leak test, the oracle, one update's direction, the diagnosis probe. They build their own
+"""The T²VLA epoch's variants and modes on tiny CPU shapes: the self-reward switches' no-leak test (with
+executing half of each chunk), the oracle, one update's direction, the diagnosis probe. They build their own
 trainers, so they live apart from test_pipeline.py (which shares one trainer across its tests) and run on
 the other test worker; the tiny suite, demonstrations and base come from there.
 """
@@ -17,34 +17,21 @@ from test_pipeline import (STEPS, _assert_record_blind_to_success, _leaves_equal
                            base, data, env, tiny_overrides)
 
 
-def test_epoch_executing_half_of_each_chunk(env, base):
-    """``policy.execute: 4`` (a base calibrated with ``--execute 4``): the trainer re-plans every 4 actions,
-    so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is one of a call's executed
-    tokens (of the acted dimensions), and the epoch's lengths come in whole calls of 4 steps."""
-    import dataclasses
-
-    cfg0, policy, params, stats = base
-    cfg = load_config(None, tiny_overrides(**{"policy.execute": 4}))
-    tr = ttrl.Trainer(cfg, env, dataclasses.replace(policy, execute=4), stats)
-    state = tr.init_state(params, 0)
-    assert (tr.chunk, tr.n_chunks) == (4, 4)
-    rec = jax.eval_shape(tr.rollout_phase, state)  # shapes only: the epoch below compiles the rollout
-    scored = 4 * len(tr.policy.acted_dims)  # the 4 executed actions' tokens of the dimensions the env acts on
-    assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, scored) and rec["kl"].shape == (4, 4)
-    new, m, ex = tr.epoch(state, 0)
-    assert bool(m["finite"]) and not _leaves_equal(new.params, state.params)
-    assert np.all(np.asarray(ex["length"]) % 4 == 0) and np.all(np.asarray(ex["length"]) <= 16)
-
-
 @pytest.mark.parametrize("kind", ["discrete", "flow"])
 def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     """Every self-reward switch that is not a default at once (the fixed horizon, log-probs at T = 1, DTW
     over the end-effector path, confidence scored by the frozen SFT policy; for the discrete policy the
-    length-neutral advantage under the robot-stops horizon and the confidence of the first chunk only, for
-    the flow policy the fixed horizon, the policy-dependent ``draws`` confidence and the group-consensus
-    reward (``reward.mode: consensus``)): corrupting
+    length-neutral advantage under the robot-stops horizon, the confidence of the first chunk only and
+    executing half of each chunk, for the flow policy the fixed horizon, the policy-dependent ``draws``
+    confidence and the group-consensus reward (``reward.mode: consensus``)): corrupting
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
-    first_success`` reads success by design and is left out: it is the paper-literal measurement.)"""
+    first_success`` reads success by design and is left out: it is the paper-literal measurement.)
+
+    Executing half of each chunk (``policy.execute: 4``, a base calibrated with ``--execute 4``): the trainer
+    re-plans every 4 actions, so the 16-step rollouts take 4 policy calls; every recorded log-prob and KL is
+    one of a call's executed tokens (of the acted dimensions), and the lengths come in whole calls of 4."""
+    import dataclasses
+
     cfg, policy, params, stats = base
     # T = 1.6 so that log-probs at T = 1 differ from the sampling ones; one idle chunk ends a robot-stops
     # horizon, so that the fixed horizon differs from it
@@ -55,13 +42,21 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
                       "reward.mode": "consensus"})
     else:  # the robot-stops horizon here, so that the length-neutral advantage sees lengths vary
         extra.update({"ttrl.confidence_temperature": "one", "ttrl.horizon": "robot_stop",
-                      "reward.length_neutral": True, "ttrl.confidence_chunks": 1})
+                      "reward.length_neutral": True, "ttrl.confidence_chunks": 1, "policy.execute": 4})
     cfg_v = load_config(None, tiny_overrides(**extra))
     pol = make_policy(cfg_v.policy)
     par = params if kind == "discrete" else pol.init(jax.random.PRNGKey(0), _obs_spec())
+    if kind == "discrete":
+        pol = dataclasses.replace(pol, execute=4)
     tr = ttrl.Trainer(cfg_v, env, pol, stats)
     state = tr.init_state(par, 0)
+    if kind == "discrete":
+        assert (tr.chunk, tr.n_chunks) == (4, 4)
+        rec = jax.eval_shape(tr.rollout_phase, state)  # shapes only: the epoch below compiles the rollout
+        scored = 4 * len(tr.policy.acted_dims)  # the 4 executed actions' tokens of the dimensions the env acts on
+        assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, scored) and rec["kl"].shape == (4, 4)
     ref = tr.epoch(state, 0)
+    assert bool(ref[1]["finite"]) and not _leaves_equal(ref[0].params, state.params)
     for corrupt in (1, 2):
         out = tr.epoch(state, corrupt)
         assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
@@ -72,6 +67,7 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     # features a step
     lengths = np.asarray(ref[2]["rollouts"]["length"])
     assert kind == "discrete" or np.all(lengths == STEPS)
+    assert kind == "flow" or (np.all(lengths % 4 == 0) and np.all(lengths <= 16))
     assert ref[0].pool.actions.shape[-1] == 4
 
 
