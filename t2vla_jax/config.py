@@ -453,6 +453,9 @@ def validate(cfg: Config) -> Config:
     _int("ttrl.epochs", t.epochs, 0)
     _int("ttrl.groups", t.groups, 1)
     _int("ttrl.group_size", t.group_size, 2)  # GRPO needs at least two rollouts per group
+    if r.mode == "consensus" and t.group_size < 3:
+        raise ConfigError(f"reward.mode: consensus needs ttrl.group_size >= 3 (in a pair each rollout's agreement "
+                          f"with the other is the same number, so every advantage is 0), got {t.group_size}")
     _float("ttrl.temperature", t.temperature, 0, open_lo=True)
     _choice("ttrl.init_source", t.init_source, INIT_SOURCES)
     _float("ttrl.lr", t.lr, 0)

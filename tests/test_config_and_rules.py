@@ -79,6 +79,8 @@ def test_yaml_syntax_errors_name_the_file_or_the_override(tmp_path):
     (["reward.mode=env_success", "reward.length_neutral=true"], "reward.length_neutral applies to the self-reward modes"),
     (["reward.length_neutral=maybe"], "reward.length_neutral must be"),
     (["ttrl.confidence_chunks=-1"], r"ttrl.confidence_chunks must be an integer >= 0"),
+    (["reward.mode=consensus", "ttrl.group_size=2"], r"reward.mode: consensus needs ttrl.group_size >= 3"),
+    (["reward.consensus=majority"], r"reward.consensus must be one of \['path_dtw'"),
     (["policy.kind=flow", "policy.flow_confidence=kde"], r"policy.flow_confidence must be one of"),
 ])
 def test_self_reward_switches_refuse_bad_values_and_combinations(overrides, field):

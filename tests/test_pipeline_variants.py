@@ -38,8 +38,9 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     extra = {"ttrl.horizon": "fixed", "reward.space": "ee", "ttrl.temperature": 1.6, "ttrl.idle_chunks": 1,
              "ttrl.confidence_policy": "reference"}
     if kind == "flow":
+        # groups of 4: the consensus of a pair is symmetric (both get the same reward, so no advantage)
         extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2,
-                      "reward.mode": "consensus"})
+                      "reward.mode": "consensus", "ttrl.group_size": 4})
     else:  # the robot-stops horizon here, so that the length-neutral advantage sees lengths vary
         extra.update({"ttrl.confidence_temperature": "one", "ttrl.horizon": "robot_stop",
                       "reward.length_neutral": True, "ttrl.confidence_chunks": 1, "policy.execute": 4})
