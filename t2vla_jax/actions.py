@@ -31,14 +31,6 @@ class ActionStats:
         low[gripper_dim], high[gripper_dim] = -1.0, 1.0
         return cls(low=jnp.asarray(low, jnp.float32), high=jnp.asarray(high, jnp.float32), varies=jnp.asarray(varies))
 
-    @classmethod
-    def placeholder(cls, varies) -> "ActionStats":
-        """Statistics of the right shapes and ``varies`` but no data (low -1, high 1): what programs that take
-        the statistics as an argument (``StatsBound``) are compiled with before the data exist."""
-        n = len(varies)
-        return cls(low=-jnp.ones((n,), jnp.float32), high=jnp.ones((n,), jnp.float32),
-                   varies=jnp.asarray(np.asarray(varies, bool)))
-
     def same_layout(self, other: "ActionStats") -> bool:
         """Whether ``other`` has the same constant dimensions, which fix the scored tokens (``varies``):
         a program built for one serves the other's values."""

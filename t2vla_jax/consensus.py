@@ -65,28 +65,26 @@ def trajectory_consensus(feats, n_steps, valid, group_size: int, metric: str = "
     return jnp.where(others, sims, 0.0).sum(-1) / jnp.maximum(others.sum(-1), 1)
 
 
-# The scores ``reward.mode: consensus`` can reward with (``reward.consensus``); ``consensus_columns`` has them all.
+# The scores ``reward.mode: consensus`` can reward with (``reward.consensus``), all reported by diagnose.
 CONSENSUS_SCORES = ("path_dtw", "endpoint_distance", "endpoint_density", "endpoint_gripper_density")
 
 
-def consensus_columns(rec_ee, gripper, n_steps, valid, group_size: int) -> dict:
-    """The consensus scores diagnose reports for one horizon: end point (position) by mean distance and by
-    kernel density, end point with the gripper's command, and the DTW similarity of the paths."""
-    pos = end_points(rec_ee, n_steps)
-    grip = end_points(gripper, n_steps)
-    meand, dens = endpoint_consensus(pos, valid, group_size)
-    # the gripper's command (+-1) at the scale of a few centimetres, so neither term swamps the other
-    _, dens_g = endpoint_consensus(jnp.concatenate([pos, 0.02 * grip], axis=-1), valid, group_size)
-    path = jnp.concatenate([rec_ee, gripper], axis=-1)
-    return {"endpoint_distance": meand, "endpoint_density": dens, "endpoint_gripper_density": dens_g,
-            "path_dtw": trajectory_consensus(path, n_steps, valid, group_size)}
-
-
 def consensus_reward(name: str, rec_ee, gripper, n_steps, valid, group_size: int):
-    """(N,) the consensus score ``name`` (``CONSENSUS_SCORES``) a rollout is rewarded with under
-    ``reward.mode: consensus``: majority voting's analogue, the rollout's agreement with its group."""
+    """(N,) the consensus score ``name`` (``CONSENSUS_SCORES``) of each rollout, over ``n_steps``: the mean DTW
+    similarity of its path (end-effector position and gripper command) to the group's others, or of where the
+    path ends, its mean distance or kernel density (with the gripper's command at the scale of a few
+    centimetres, so neither term swamps the other)."""
     if name not in CONSENSUS_SCORES:
         raise ValueError(f"reward.consensus must be one of {list(CONSENSUS_SCORES)}, got {name!r}")
     if name == "path_dtw":
         return trajectory_consensus(jnp.concatenate([rec_ee, gripper], axis=-1), n_steps, valid, group_size)
-    return consensus_columns(rec_ee, gripper, n_steps, valid, group_size)[name]
+    pos = end_points(rec_ee, n_steps)
+    if name == "endpoint_gripper_density":
+        pos = jnp.concatenate([pos, 0.02 * end_points(gripper, n_steps)], axis=-1)
+    mean_distance, density = endpoint_consensus(pos, valid, group_size)
+    return mean_distance if name == "endpoint_distance" else density
+
+
+def consensus_columns(rec_ee, gripper, n_steps, valid, group_size: int) -> dict:
+    """Every score of ``CONSENSUS_SCORES`` for one horizon, as diagnose reports them."""
+    return {name: consensus_reward(name, rec_ee, gripper, n_steps, valid, group_size) for name in CONSENSUS_SCORES}

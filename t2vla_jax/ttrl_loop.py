@@ -65,13 +65,13 @@ def build_programs(cfg, env, prepared=None) -> Programs:
 
     policy = prepared.policy if prepared is not None else make_policy(cfg.policy)
     params, stats, _ = bases.load(cfg, policy)
-    if prepared is not None and not prepared.matches(stats):
+    if prepared is not None:
+        if prepared.matches(stats):
+            prepared.adopt(stats)
+            reports.mark_compiled(prepared.evaluator)
+            return Programs(policy, params, stats, prepared.trainer, prepared.evaluator, prepared.sampler, prepared)
         say("[ttrl] the base's constant action dimensions are not those the stage's programs were compiled for: "
             "compiling them again")
-    if prepared is not None and prepared.matches(stats):
-        prepared.adopt(stats)
-        reports.mark_compiled(prepared.evaluator)
-        return Programs(policy, params, stats, prepared.trainer, prepared.evaluator, prepared.sampler, prepared)
     mesh = ttrl.default_mesh() if len(jax.devices()) > 1 else None
     evaluator, sampler = evaluate.run_evaluators(cfg, env, policy, stats)
     return Programs(policy, params, stats, ttrl.Trainer(cfg, env, policy, stats, mesh=mesh), evaluator, sampler)

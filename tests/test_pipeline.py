@@ -238,10 +238,11 @@ def base(data):
 @pytest.fixture(scope="module")
 def prepared(env, base):
     """The evaluator and the trainer as the pipeline builds them (``precompile.start``: compiled in a thread
-    from abstract arguments, before the demos give the action statistics, which are then handed over), and
-    the XLA compilations their first real calls caused."""
+    from abstract arguments; here for statistics of the same layout but other values, the real ones handed
+    over after), and the XLA compilations their first real calls caused."""
     cfg, policy, params, stats = base
-    prep = precompile.start(cfg, env, ActionStats.placeholder(np.asarray(stats.varies)), _obs_spec())
+    other_values = ActionStats(low=-jnp.ones(7), high=jnp.ones(7), varies=stats.varies)
+    prep = precompile.start(cfg, env, other_values, _obs_spec())
     prep.wait_evaluators()
     prep.wait_epoch()
     assert prep.matches(stats)
