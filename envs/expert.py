@@ -164,6 +164,12 @@ def _skill_phases(env: ManipulationEnv, data, task_id, es: ExpertState, ee):
     return skill, phases, yaw_goal
 
 
+# The action dimensions the experts never move (roll and pitch; the action is xyz motion, roll, pitch, yaw,
+# gripper): their demonstrations' statistics mark them constant, which fixes the programs' layout before
+# any demonstration exists (t2vla_jax.demos.expected_stats).
+HELD_DIMS = (3, 4)
+
+
 def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
     """(action (7,), next ExpertState) for one env; vmap it over a batch."""
     data = state.pipeline_state
@@ -193,7 +199,7 @@ def expert_action(env: ManipulationEnv, state, es: ExpertState, rng: jax.Array):
     move = jnp.clip(err / POS_SCALE, -1.0, 1.0) * es.speed * ph.pace[p]
     move = move + 0.03 * jax.random.normal(noise_key, (3,)) * (jnp.linalg.norm(err) > 0.01)
     turn = jnp.clip(yaw_err / YAW_SCALE, -1.0, 1.0) * es.speed
-    action = jnp.concatenate([move, jnp.zeros(2), turn[None], grip[None]])
+    action = jnp.concatenate([move, jnp.zeros(len(HELD_DIMS)), turn[None], grip[None]])
     hold = jnp.array([0, 0, 0, 0, 0, 0, OPEN], jnp.float32)
     action = jnp.where(active, action, hold)
     return jnp.clip(action, -1.0, 1.0), new

@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.env import ManipulationEnv
-from envs.expert import SPEED_RANGE, expert_action, init_expert
-from t2vla_jax.actions import ActionStats
+from envs.expert import HELD_DIMS, SPEED_RANGE, expert_action, init_expert
+from t2vla_jax.actions import GRIPPER_DIM, ActionStats
 
 FORMAT = "t2vla-demos/1"
 
@@ -87,11 +87,13 @@ def _runner(env: ManipulationEnv, n_steps: int, speed_range=SPEED_RANGE):
 
 def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int = 16,
              max_steps: int | None = None, batch: int = 512, keep_failed: bool = False,
-             progress: bool = False, speed_range: tuple[float, float] = SPEED_RANGE) -> dict:
+             progress: bool = False, speed_range: tuple[float, float] = SPEED_RANGE, on_compiled=None) -> dict:
     """``per_task`` successful expert demonstrations of every task of ``env`` (numpy arrays, see module doc).
 
     Episodes run in jitted, vmapped batches of at most ``batch``; failed ones are replaced by extra
     attempts (up to 3 rounds) so each task gets ``per_task`` demonstrations when the expert allows.
+    ``on_compiled()`` is called once the batch's program is compiled, before it first runs (the pipeline
+    starts compiling its later programs there: the run itself leaves a core idle on the CPU).
     """
     if not env.camera_enabled:
         raise ValueError("demonstrations need the camera: make the env with camera_enabled=True")
@@ -111,7 +113,11 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
             break
         tasks = np.resize(np.asarray(need, np.int32), size)  # fill the batch (fixed shape: one compile)
         key, sub = jax.random.split(key)
-        traj = jax.device_get(run(jax.random.split(sub, size), jnp.asarray(tasks)))
+        args = (jax.random.split(sub, size), jnp.asarray(tasks))
+        if on_compiled is not None and attempts == 0:
+            run.lower(*args).compile()  # the jit's in-memory caches then serve the call below
+            on_compiled()
+        traj = jax.device_get(run(*args))
         attempts += size
         active = traj["active"]
         done_at = np.where(active.any(1), active.shape[1] - np.argmax(active[:, ::-1], axis=1), 0)
@@ -148,6 +154,17 @@ def generate(env: ManipulationEnv, per_task: int, seed: int, *, hold_steps: int 
         "mean_length": float(data["length"].mean()), "generation_s": round(time.time() - t0, 2),
     }
     return data
+
+
+def expected_stats(action_dim: int = 7) -> ActionStats:
+    """Action statistics with the layout the experts' demonstrations have (``envs.expert.HELD_DIMS`` and the
+    gripper constant, every other dimension varying) and placeholder values: what programs that take the
+    statistics as an argument (``actions.StatsBound``) can be compiled against before the demos exist.
+    Check the demos' own statistics with ``ActionStats.same_layout`` (a task set that never turns the
+    gripper, for example, leaves yaw constant too)."""
+    varies = np.ones(action_dim, bool)
+    varies[list(HELD_DIMS) + [GRIPPER_DIM]] = False
+    return ActionStats(low=-jnp.ones(action_dim), high=jnp.ones(action_dim), varies=jnp.asarray(varies))
 
 
 def save(data: dict, path: str) -> None:

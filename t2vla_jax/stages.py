@@ -28,9 +28,9 @@ def progress_bar(cfg, total, desc):
     return tqdm(total=total, desc=desc, disable=not cfg.progress, dynamic_ncols=True, file=sys.stdout)
 
 
-def run_demos(cfg, env=None) -> dict:
+def run_demos(cfg, env=None, on_compiled=None) -> dict:
     """The demonstrations at ``cfg.demos_path``: reused when a dataset there was made with these settings
-    (at least as many per task), else generated and saved."""
+    (at least as many per task), else generated and saved (``on_compiled``: ``demos.generate``'s)."""
     from t2vla_jax import demos
 
     env = env or make_env(cfg)
@@ -54,7 +54,7 @@ def run_demos(cfg, env=None) -> dict:
     say(f"[demos] {cfg.demos.per_task} per task x {env.n_tasks} tasks of {env.suite.name!r} (seed {cfg.seed}) ...")
     data = demos.generate(env, cfg.demos.per_task, cfg.seed, hold_steps=cfg.demos.hold_steps,
                           max_steps=cfg.env.max_steps, keep_failed=cfg.demos.keep_failed, progress=cfg.progress,
-                          speed_range=(cfg.demos.speed_min, cfg.demos.speed_max))
+                          speed_range=(cfg.demos.speed_min, cfg.demos.speed_max), on_compiled=on_compiled)
     demos.save(data, path)
     m = data["meta"]
     say(f"[demos] wrote {path}: {m['episodes']} episodes ({m['attempts']} attempted, missing {m['missing']}), "

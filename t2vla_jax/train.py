@@ -67,27 +67,38 @@ def run(cfg):
             say(f"[sft] resume=true: skipped, keeping the SFT policy in {cfg.sft_dir}")
         else:
             env = stages.make_env(cfg)
-            data = stages.run_demos(cfg, env)
-            prepared = _precompile(cfg, env, data)  # compiles on the idle core while SFT trains
+            early = []  # compiles on the idle core while the demos' compiled program runs, then SFT trains
+            data = stages.run_demos(cfg, env, on_compiled=lambda: early.append(_precompile(cfg, env)))
+            prepared = _precompile(cfg, env, data, early[0] if early else None)
             stages.run_sft(cfg, data)
         run_ttrl(cfg, prepared)
     say(f"[{cfg.stage}] done in {time.time() - t0:.0f} s; outputs in {cfg.run_dir}")
     return cfg
 
 
-def _precompile(cfg, env, data):
-    """The TTRL stage's programs, compiling on the idle core while SFT trains (``precompile``).
+def _precompile(cfg, env, data=None, early=None):
+    """The TTRL stage's programs, compiling in the background (``precompile``) while the pipeline goes on.
 
-    Started after the demos, not before: the programs take the action statistics as an argument, so they
-    could compile while the demos are recorded, but then the two compete for the interpreter and the cores
-    (the demos took 98 s instead of 47 s, and the job was no faster: docs/PERFORMANCE.md)."""
+    Called first without ``data`` once the demos' program is compiled (``demos.generate``'s
+    ``on_compiled``): the programs take the action statistics as an argument and need only their layout, the
+    experts' (``demos.expected_stats``), so they compile while the demos run and SFT trains. Called again
+    with the demos: ``early`` is kept when the demos' statistics have that layout, else the programs are
+    started for theirs. Not before the demos' own compilation: the two then compete for the interpreter and
+    the cores (the demos took 98 s instead of 47 s, and the job was no faster: docs/PERFORMANCE.md)."""
     from envs.env import observation_spec
     from t2vla_jax import demos, precompile
 
-    prepared = precompile.start(cfg, env, demos.action_stats(data),
+    if data is not None:
+        stats = demos.action_stats(data)
+        if early is not None and early.matches(stats):
+            return early
+        if early is not None:
+            say("[ttrl] the demos' action statistics have another layout than the experts' usual one: "
+                "compiling the evaluation and the epoch for theirs")
+    prepared = precompile.start(cfg, env, demos.expected_stats() if data is None else stats,
                                 observation_spec(cfg.env.image_size, cfg.env.wrist_camera))
-    if prepared is not None:
-        say("[ttrl] compiling the evaluation and the epoch in the background while SFT trains")
+    if prepared is not None and (data is None or early is None):
+        say("[ttrl] compiling the evaluation and the epoch in the background while the pipeline goes on")
     return prepared
 
 

@@ -194,6 +194,37 @@ def test_pipeline_resume_keeps_the_sft_policy(tmp_path, monkeypatch, capsys):
     assert calls == ["make_env", "run_demos", "_precompile", "run_sft", "run_ttrl"]
 
 
+def test_pipeline_keeps_the_programs_compiled_during_the_demos_when_the_layout_holds(monkeypatch, capsys):
+    """``train._precompile``: the programs started before the demos existed (for the experts' usual layout)
+    are kept when the demos' statistics have it, and started again for theirs when not."""
+    import numpy as np
+
+    from t2vla_jax import demos, precompile
+    from t2vla_jax.actions import ActionStats
+
+    started = []
+
+    class Started:
+        def __init__(self, stats):
+            self.stats = stats
+
+        def matches(self, stats):
+            return self.stats.same_layout(stats)
+
+    monkeypatch.setattr(precompile, "start", lambda cfg, env, stats, spec: started.append(stats) or Started(stats))
+    cfg = load_config(None, [])
+    early = train._precompile(cfg, None)
+    assert started[0].same_layout(demos.expected_stats())
+    usual = {"meta": {"action_stats": demos.expected_stats().to_json()}}
+    assert train._precompile(cfg, None, usual, early) is early and len(started) == 1
+    varies = np.asarray(demos.expected_stats().varies).copy()
+    varies[5] = False  # yaw never turned
+    other = {"meta": {"action_stats": ActionStats(low=-np.ones(7), high=np.ones(7), varies=varies).to_json()}}
+    again = train._precompile(cfg, None, other, early)
+    assert again is not early and len(started) == 2 and not started[1].same_layout(demos.expected_stats())
+    assert "another layout" in capsys.readouterr().out
+
+
 def test_pipeline_resume_refuses_an_sft_policy_made_otherwise(tmp_path, monkeypatch):
     run_dir = str(tmp_path)
     _sft(run_dir, steps=500)
