@@ -202,19 +202,21 @@ def test_success_of_a_real_state_set_by_hand(goal):
 
 @pytest.fixture(scope="module")
 def goal_expert_rollouts():
-    """64 expert episodes of the goal suite in one vmapped MJX rollout (also the deadlock check)."""
+    """64 expert episodes of the goal suite in one vmapped MJX rollout (also the deadlock check): 48 distinct
+    (task, initial state) pairs, then the first 16 pairs again, 8 with their keys and 8 with new ones."""
     env, tasks = make_suite("goal", camera_enabled=False)
-    n = 64
-    task_id = jnp.arange(n) % env.n_tasks
-    init = jnp.arange(n) // env.n_tasks
+    distinct = jnp.arange(48)
+    lanes = jnp.concatenate([distinct, distinct[:16]])
+    task_id, init = lanes % env.n_tasks, lanes // env.n_tasks
+    first = jax.random.split(jax.random.PRNGKey(0), 48)
+    keys = jnp.concatenate([first, first[:8], jax.random.split(jax.random.PRNGKey(9), 8)])
     f = jax.jit(jax.vmap(lambda k, t, i: rollout_expert(env, k, t, i, int(tasks.horizon.max()))))
-    keys = jax.random.split(jax.random.PRNGKey(0), n)
     _, traj = f(keys, task_id, init)
-    return env, f, keys, task_id, init, jax.device_get(traj)
+    return env, task_id, jax.device_get(traj)
 
 
 def test_goal_expert_succeeds_at_batch_64(goal_expert_rollouts):
-    env, _, _, task_id, _, traj = goal_expert_rollouts
+    env, task_id, traj = goal_expert_rollouts
     ever = traj["success"].any(axis=1)
     for t in range(env.n_tasks):
         rate = ever[np.asarray(task_id) == t].mean()
@@ -225,16 +227,12 @@ def test_goal_expert_succeeds_at_batch_64(goal_expert_rollouts):
     assert np.abs(np.diff(ee, axis=1)).max() < 1e-3
 
 
-def test_same_seed_same_episode(goal_expert_rollouts):
-    env, f, keys, task_id, init, traj = goal_expert_rollouts
-    # One more batch (one rollout of 64 on the CPU is ~40 s): its first half repeats the first run's
-    # keys, its second half draws new ones, for the same tasks and initial states.
-    half = keys.shape[0] // 2
-    mixed = jnp.concatenate([keys[:half], jax.random.split(jax.random.PRNGKey(9), keys.shape[0] - half)])
-    _, again = f(mixed, task_id, init)
-    np.testing.assert_array_equal(np.asarray(again["qpos"])[:half], traj["qpos"][:half])
-    # Demonstrations differ in pace and path: episodes of the same task and init state with other keys differ.
-    other, first = np.asarray(again["action"])[half:], traj["action"][half:]
+def test_same_key_same_episode(goal_expert_rollouts):
+    """The same task, initial state and key give the same episode in another lane of the batch; other keys
+    give other paces and paths. (The same seed across calls: the demos' reproducibility test.)"""
+    _, _, traj = goal_expert_rollouts
+    np.testing.assert_array_equal(traj["qpos"][48:56], traj["qpos"][:8])
+    other, first = traj["action"][56:], traj["action"][8:16]
     assert all(not np.allclose(a, b) for a, b in zip(other, first))
 
 

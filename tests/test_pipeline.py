@@ -60,8 +60,12 @@ def test_demos_format_and_reproducibility(env, data, tmp_path):
     for k in ("image", "action", "length", "task_id"):
         np.testing.assert_array_equal(back[k], data[k])
     assert back["meta"] == data["meta"] and os.path.exists(str(tmp_path / "d.json"))
-    again = demos.generate(env, 2, seed=3, max_steps=48, batch=8)  # same seed -> same data (cached compile)
-    np.testing.assert_array_equal(again["action"], data["action"])
+    compiled = []  # the pipeline's hook: called once, after the compilation and before the first run
+    again = demos.generate(env, 2, seed=3, max_steps=48, batch=8, on_compiled=lambda: compiled.append(1))
+    np.testing.assert_array_equal(again["action"], data["action"])  # same seed -> same data (cached compile)
+    assert compiled == [1]
+    # the layout the pipeline compiles its later programs for before the demos exist is theirs
+    assert demos.expected_stats().same_layout(demos.action_stats(data))
     one = demos.subset(data, 1)
     assert one["length"].shape == (2,) and one["meta"]["per_task"] == 1
 
@@ -398,10 +402,21 @@ def test_no_reward_leak_upstream_of_the_record(self_trainer, env):
     assert not np.array_equal(np.asarray(out[2]["rollouts"]["success"]), np.asarray(ref[2]["rollouts"]["success"]))
 
 
-def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env):
+def _sampled_chunks(tr, params, data, n=2, c=2):
+    """The chunk fields of a rollout record (``obs``, ``aux``, ``log_prob``, shaped (n, c, ...)) as the
+    policy samples them at the run's temperature, from demonstration observations (no env program)."""
+    ep, step = np.repeat(np.arange(n), c), np.tile(np.arange(c) * 8, n)
+    obs = {"image": jnp.asarray(data["image"][ep, step]), "proprio": jnp.asarray(data["proprio"][ep, step]),
+           "instruction": jnp.asarray(data["instruction"][ep])}
+    _, aux = jax.jit(tr.policy.sample)(params, obs, jax.random.PRNGKey(3), tr.t.temperature)
+    rec = {"obs": obs, "aux": aux, "log_prob": aux.log_prob}
+    return jax.tree_util.tree_map(lambda x: x.reshape(n, c, *x.shape[1:]), rec)
+
+
+def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env, data):
     tr, state = self_trainer
     new, _, _ = tr.epoch(state, 0)  # the policy has moved away from its reference
-    rec = jax.jit(tr.rollout_phase)(new)
+    rec = _sampled_chunks(tr, new.params, data)
     key = jax.random.PRNGKey(0)
     # re-scoring under the parameters that sampled reproduces the recorded log-probs ...
     same = tr.confidence_terms(new.params, rec, key, reference=True)
