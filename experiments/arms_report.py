@@ -14,7 +14,9 @@ arms compare in pairs, episode by episode: ``--paired-against ARM`` adds, for ev
 difference to ARM at the last evaluation (and to the base, epoch 0), per seed and as the mean over seeds,
 with a paired bootstrap 95% interval (seeds resampled, then episodes within each seed, one draw shared by
 both arms). Pairing cancels the states' difficulty; resampling seeds keeps the spread between seeds. A run whose
-evaluation files hold no per-episode outcomes (written before they were recorded) shows "-".
+evaluation files hold no per-episode outcomes (written before they were recorded) shows "-". The same
+tables for the sampled success follow (each evaluation samples with the run's seed as its key, so the arms of
+one seed draw the same noise and their sampled episodes pair too).
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ def load_run(folder: str) -> dict | None:
              "greedy_ci95": s["overall"]["ci95"], "episodes": s["overall"]["episodes"], "states": s.get("states"),
              "outcomes": s.get("episodes")}
         if "sampled" in s:
-            e.update(sampled=s["sampled"]["overall"]["rate"], sampled_ci95=s["sampled"]["overall"]["ci95"])
+            e.update(sampled=s["sampled"]["overall"]["rate"], sampled_ci95=s["sampled"]["overall"]["ci95"],
+                     sampled_outcomes=s["sampled"].get("episodes"))
         evals.append(e)
     if not evals:
         return None
@@ -90,18 +93,18 @@ def summarize(runs: dict) -> dict:
     return arms
 
 
-def _outcomes(evaluation: dict):
+def _outcomes(evaluation: dict, key: str = "outcomes"):
     import numpy as np
 
-    bits = evaluation.get("outcomes")
+    bits = evaluation.get(key)
     return None if bits is None else np.array([c == "1" for c in bits], dtype=float)
 
 
-def _final_outcomes(run: dict):
+def _final_outcomes(run: dict, key: str = "outcomes"):
     """Outcomes of the run's evaluation after training; None for a run stopped before it (its last
     evaluation is epoch 0's, the base's)."""
     last = run["evals"][-1]
-    return _outcomes(last) if last["epoch"] > 0 else None
+    return _outcomes(last, key) if last["epoch"] > 0 else None
 
 
 def paired_difference(pairs: list, n_boot: int = 4000, seed: int = 0) -> dict:
@@ -123,9 +126,11 @@ def paired_difference(pairs: list, n_boot: int = 4000, seed: int = 0) -> dict:
             "episodes": int(sum(len(d) for d in diffs))}
 
 
-def paired(arms: dict, reference: str) -> dict:
-    """Per arm: its greedy difference to ``reference`` at the last evaluation and to the base (epoch 0),
-    per common seed and pooled; only seeds whose evaluations used the same states and episode count."""
+def paired(arms: dict, reference: str, key: str = "outcomes") -> dict:
+    """Per arm: its greedy (``key="sampled_outcomes"``: sampled) difference to ``reference`` at the last
+    evaluation and to the base (epoch 0), per common seed and pooled; only seeds whose evaluations used the
+    same states and episode count. The sampled episodes pair because every run of a seed samples them with
+    the same key."""
     if reference not in arms:
         raise SystemExit(f"--paired-against: no arm {reference!r}; arms: {sorted(arms)}")
     ref = arms[reference]["seeds"]
@@ -133,13 +138,13 @@ def paired(arms: dict, reference: str) -> dict:
     for name, arm in sorted(arms.items()):
         row = {"vs_base": {}, "vs_reference": {}}
         for seed, run in sorted(arm["seeds"].items(), key=lambda kv: str(kv[0])):
-            last, first = _final_outcomes(run), _outcomes(run["evals"][0])
+            last, first = _final_outcomes(run, key), _outcomes(run["evals"][0], key)
             if last is None or first is None or run["evals"][0]["epoch"] != 0 or len(last) != len(first):
                 continue
             row["vs_base"][seed] = (last, first)
             other = ref.get(seed)
             if name != reference and other is not None:
-                o = _final_outcomes(other)
+                o = _final_outcomes(other, key)
                 same = other["evals"][-1]["states"] == run["evals"][-1]["states"]
                 if o is not None and same and len(o) == len(last):
                     row["vs_reference"][seed] = (last, o)
@@ -149,7 +154,7 @@ def paired(arms: dict, reference: str) -> dict:
     return out
 
 
-def paired_markdown(table: dict, reference: str) -> str:
+def paired_markdown(table: dict, reference: str, what: str = "greedy") -> str:
     def cell(entry):
         if entry is None:
             return "-"
@@ -157,7 +162,7 @@ def paired_markdown(table: dict, reference: str) -> str:
         p = entry["pooled"]
         return f"{100 * p['diff']:+.1f} [{100 * p['ci95'][0]:+.1f}, {100 * p['ci95'][1]:+.1f}] ({per})"
 
-    lines = [f"| arm | greedy minus the base, mean over seeds [paired 95% CI] (per seed) | greedy minus {reference}, "
+    lines = [f"| arm | {what} minus the base, mean over seeds [paired 95% CI] (per seed) | {what} minus {reference}, "
              "mean over seeds [paired 95% CI] (per seed) |", "| --- | --- | --- |"]
     for name, row in table.items():
         lines.append(f"| {name} | {cell(row['vs_base'])} | {cell(row['vs_reference'])} |")
@@ -227,15 +232,18 @@ def main(argv=None) -> int:
         return 2
     arms = summarize(runs)
     print(markdown(arms))
-    table = None
+    table = sampled = None
     if args.paired_against:
         table = paired(arms, args.paired_against)
-        print()
-        print(paired_markdown(table, args.paired_against))
+        sampled = paired(arms, args.paired_against, "sampled_outcomes")
+        for what, t in (("greedy", table), ("sampled", sampled)):
+            print()
+            print(paired_markdown(t, args.paired_against, what))
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump({"arms": {k: {kk: vv for kk, vv in v.items() if kk != "seeds"} for k, v in arms.items()},
-                       "runs": runs, "paired": table, "paired_against": args.paired_against}, f, indent=1)
+                       "runs": runs, "paired": table, "paired_sampled": sampled,
+                       "paired_against": args.paired_against}, f, indent=1)
     if args.figure_dir:
         os.makedirs(args.figure_dir, exist_ok=True)
         for suite in sorted({a["suite"] for a in arms.values()}):

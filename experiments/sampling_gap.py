@@ -1,5 +1,6 @@
 """Success of a base policy decoded greedily (what evaluation measures) and sampled at the temperatures
-test-time RL rolls out with (what the update improves), on the same fixed evaluation states.
+test-time RL rolls out with (what the update improves), on the same fixed initial states (the selection
+states unless ``--states evaluation``).
 
     python -m experiments.sampling_gap --base bases/spatial_discrete_full --inits 10 --temperatures 1.0 1.6
     python -m experiments.sampling_gap --base bases/spatial_discrete_full --inits 10 --temperatures \
@@ -35,6 +36,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", required=True, help="a policy folder written by calibrate or the sft stage")
     p.add_argument("--inits", type=int, default=50, help="fixed initial states per task")
+    p.add_argument("--states", choices=("selection", "evaluation"), default="selection",
+                   help="which set of fixed initial states: choose a rule on the selection states, report it on "
+                        "the evaluation ones (default: selection)")
+    p.add_argument("--tasks", nargs="+", default=None, help="only these of the base's tasks (default: all)")
     p.add_argument("--temperatures", type=float, nargs="*", default=[1.0, 1.6])
     p.add_argument("--decodes", nargs="+", default=None,
                    help="discrete greedy decoding rules to evaluate: argmax, mean, smoothed:SIGMA_BINS "
@@ -59,7 +64,10 @@ def main(argv=None):
     decodes += [(f"ode {k}", make_policy(_with_denoise_steps(pcfg, k))) for k in args.denoise_steps or []]
     decodes = decodes or [(None, policy)]
     wrist = meta.get("wrist_camera", False)
-    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=meta["tasks"], wrist_camera=wrist)
+    unknown = sorted(set(args.tasks or []) - set(meta["tasks"]))
+    if unknown:
+        raise SystemExit(f"--tasks: {unknown} are not tasks of this base; its tasks are {meta['tasks']}")
+    env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=args.tasks or meta["tasks"], wrist_camera=wrist)
     spec = observation_spec(meta["image_size"], wrist)
     for k in args.execute:  # refused before any compilation
         try:
@@ -70,7 +78,7 @@ def main(argv=None):
     stats = ActionStats.from_json(meta["action_stats"])
     if args.checkpoint:
         params = _checkpoint_params(args.checkpoint, env, policy, stats, params)
-    kw = dict(n_inits=args.inits, max_steps=args.max_steps)
+    kw = dict(n_inits=args.inits, max_steps=args.max_steps, states=args.states)
     rows = []
 
     def record(mode, success, seconds):
@@ -104,7 +112,8 @@ def main(argv=None):
         row["paired"] = {"vs": base_row["mode"], "wins": int(np.sum(a > b)), "losses": int(np.sum(a < b))}
         print(f"{row['mode']:22} vs {base_row['mode']}: {row['paired']['wins']} episodes won, "
               f"{row['paired']['losses']} lost", flush=True)
-    result = {"base": args.base, "checkpoint": args.checkpoint, "suite": meta["suite"], "inits": args.inits,
+    result = {"base": args.base, "checkpoint": args.checkpoint, "suite": meta["suite"], "tasks": list(env.suite.task_names),
+              "states": args.states, "inits": args.inits,
               "execute": args.execute, "backend": jax.default_backend(),
               "device": str(jax.devices()[0].device_kind), "rows": rows}
     if args.out:

@@ -29,7 +29,8 @@ def _first_call(fn) -> bool:
 def evaluate_and_write(cfg, env, params, tag: str, evaluator, videos: bool = True, sampler=None) -> dict:
     """Evaluate ``params`` with ``evaluator`` (``evaluate.run_evaluators``) and write eval/<tag>.json and .md
     (and a GIF of some episodes); returns the summary, with each episode's outcome as ``episodes``. With
-    ``sampler``, also the sampling policy at ``ttrl.temperature`` on the same states, as ``sampled``."""
+    ``sampler``, also the sampling policy at ``ttrl.temperature`` on the same states, as ``sampled`` (with its
+    own ``episodes``; the key is the run's seed, so two runs of one seed draw the same noise)."""
     import jax
     import numpy as np
 
@@ -49,6 +50,7 @@ def evaluate_and_write(cfg, env, params, tag: str, evaluator, videos: bool = Tru
         sampled = np.asarray(sampler(params, cfg.ttrl.temperature, jax.random.PRNGKey(cfg.seed))[0])
         summary["sampled"] = evaluate.summarize(sampled, names, cfg.eval.inits, env.suite.name)
         summary["sampled"]["temperature"] = cfg.ttrl.temperature
+        summary["sampled"]["episodes"] = episode_outcomes(sampled)  # the same noise in every arm of a seed
     summary["eval_s"] = round(time.time() - t0, 2)
     out = os.path.join(cfg.run_dir, "eval")
     os.makedirs(out, exist_ok=True)

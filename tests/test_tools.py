@@ -184,9 +184,11 @@ def test_arms_report_pairs_arms_episode_by_episode():
     arm_last[gain] = True
     bits = lambda x: "".join("1" if v else "0" for v in x)  # noqa: E731
 
-    def run(last):
-        evals = [{"epoch": 0, "greedy": base.mean(), "greedy_ci95": [0, 1], "states": "evaluation", "outcomes": bits(base)},
-                 {"epoch": 10, "greedy": last.mean(), "greedy_ci95": [0, 1], "states": "evaluation", "outcomes": bits(last)}]
+    def run(last):  # the sampled outcomes: the greedy ones mirrored, so the sampled difference is their opposite
+        evals = [{"epoch": 0, "greedy": base.mean(), "greedy_ci95": [0, 1], "states": "evaluation", "outcomes": bits(base),
+                  "sampled_outcomes": bits(~base)},
+                 {"epoch": 10, "greedy": last.mean(), "greedy_ci95": [0, 1], "states": "evaluation", "outcomes": bits(last),
+                  "sampled_outcomes": bits(~last)}]
         return {"evals": evals, "curves": {}, "epochs_done": 10, "suite": "spatial", "mode": "x", "base": "b"}
 
     arms = summarize({"ref_s0": run(ref_last), "arm_s0": run(arm_last), "arm_s1": run(arm_last), "ref_s1": run(ref_last)})
@@ -195,6 +197,7 @@ def test_arms_report_pairs_arms_episode_by_episode():
     assert vs_ref["diff"] == pytest.approx(0.10) and vs_ref["ci95"][0] > 0 and vs_ref["seeds"] == 2
     assert table["arm"]["vs_base"]["pooled"]["diff"] == pytest.approx(arm_last.mean() - base.mean())
     assert table["ref"]["vs_reference"] is None
+    assert paired(arms, "ref", "sampled_outcomes")["arm"]["vs_reference"]["pooled"]["diff"] == pytest.approx(-0.10)
     # a run stopped before any evaluation after epoch 0 has no "after" to compare
     stopped = run(ref_last)
     stopped["evals"] = stopped["evals"][:1]
