@@ -16,7 +16,8 @@ with a paired bootstrap 95% interval (seeds resampled, then episodes within each
 both arms). Pairing cancels the states' difficulty; resampling seeds keeps the spread between seeds. A run whose
 evaluation files hold no per-episode outcomes (written before they were recorded) shows "-". The same
 tables for the sampled success follow (each evaluation samples with the run's seed as its key, so the arms of
-one seed draw the same noise and their sampled episodes pair too).
+one seed draw the same noise and their sampled episodes pair too), and the sampled difference from the counts
+alone (unpaired, for evaluations written before the sampled episodes were recorded).
 """
 
 from __future__ import annotations
@@ -107,6 +108,57 @@ def _final_outcomes(run: dict, key: str = "outcomes"):
     return _outcomes(last, key) if last["epoch"] > 0 else None
 
 
+def _counted_outcomes(evaluation: dict):
+    """The sampled success of an evaluation as a vector of its count of ones (the order unknown): what an
+    unpaired comparison can use where the episodes were not recorded."""
+    import numpy as np
+
+    if evaluation.get("sampled") is None:
+        return None
+    n = evaluation["episodes"]
+    k = int(round(evaluation["sampled"] * n))
+    return np.concatenate([np.ones(k), np.zeros(n - k)])
+
+
+def unpaired_sampled(arms: dict, reference: str) -> dict:
+    """Per arm: its sampled success after training minus ``reference``'s, per common seed and pooled, from
+    the counts alone (``unpaired_difference``), for evaluations that did not record their sampled episodes."""
+    ref = arms[reference]["seeds"]
+    out = {}
+    for name, arm in sorted(arms.items()):
+        if name == reference:
+            continue
+        pairs = {}
+        for seed, run in arm["seeds"].items():
+            other = ref.get(seed)
+            if other is None or run["evals"][-1]["epoch"] == 0 or other["evals"][-1]["epoch"] == 0:
+                continue
+            a, b = _counted_outcomes(run["evals"][-1]), _counted_outcomes(other["evals"][-1])
+            if a is not None and b is not None:
+                pairs[seed] = (a, b)
+        out[name] = ({"per_seed": {str(s): unpaired_difference([p]) for s, p in sorted(pairs.items(), key=str)},
+                      "pooled": unpaired_difference(list(pairs.values()))} if pairs else None)
+    return out
+
+
+def unpaired_difference(pairs: list, n_boot: int = 4000, seed: int = 0) -> dict:
+    """``paired_difference`` for outcome vectors that do not pair (evaluations written before their sampled
+    episodes were recorded: only the counts are known): seeds are resampled, then each arm's episodes with
+    its own draw. Wider than the paired interval wherever the arms' episodes are correlated."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    point = float(np.mean([a.mean() - b.mean() for a, b in pairs]))
+    boot = np.empty(n_boot)
+    for i in range(n_boot):
+        picked = rng.integers(0, len(pairs), size=len(pairs))
+        boot[i] = np.mean([pairs[k][0][rng.integers(0, len(pairs[k][0]), len(pairs[k][0]))].mean()
+                           - pairs[k][1][rng.integers(0, len(pairs[k][1]), len(pairs[k][1]))].mean() for k in picked])
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {"diff": point, "ci95": [float(lo), float(hi)], "seeds": len(pairs),
+            "episodes": int(sum(len(a) for a, _ in pairs)), "unpaired": True}
+
+
 def paired_difference(pairs: list, n_boot: int = 4000, seed: int = 0) -> dict:
     """Mean of (a - b) over the episodes of every (a, b) pair of outcome vectors (one pair per seed), with a
     two-level paired bootstrap 95% interval: seeds are resampled, then each drawn seed's episodes, with one
@@ -154,18 +206,20 @@ def paired(arms: dict, reference: str, key: str = "outcomes") -> dict:
     return out
 
 
-def paired_markdown(table: dict, reference: str, what: str = "greedy") -> str:
-    def cell(entry):
-        if entry is None:
-            return "-"
-        per = ", ".join(f"{100 * v['diff']:+.1f}" for v in entry["per_seed"].values())
-        p = entry["pooled"]
-        return f"{100 * p['diff']:+.1f} [{100 * p['ci95'][0]:+.1f}, {100 * p['ci95'][1]:+.1f}] ({per})"
+def _cell(entry) -> str:
+    """A difference's table cell: pooled mean [95% CI] (per seed), in points."""
+    if entry is None:
+        return "-"
+    per = ", ".join(f"{100 * v['diff']:+.1f}" for v in entry["per_seed"].values())
+    p = entry["pooled"]
+    return f"{100 * p['diff']:+.1f} [{100 * p['ci95'][0]:+.1f}, {100 * p['ci95'][1]:+.1f}] ({per})"
 
+
+def paired_markdown(table: dict, reference: str, what: str = "greedy") -> str:
     lines = [f"| arm | {what} minus the base, mean over seeds [paired 95% CI] (per seed) | {what} minus {reference}, "
              "mean over seeds [paired 95% CI] (per seed) |", "| --- | --- | --- |"]
     for name, row in table.items():
-        lines.append(f"| {name} | {cell(row['vs_base'])} | {cell(row['vs_reference'])} |")
+        lines.append(f"| {name} | {_cell(row['vs_base'])} | {_cell(row['vs_reference'])} |")
     return "\n".join(lines)
 
 
@@ -232,17 +286,23 @@ def main(argv=None) -> int:
         return 2
     arms = summarize(runs)
     print(markdown(arms))
-    table = sampled = None
+    table = sampled = unpaired = None
     if args.paired_against:
         table = paired(arms, args.paired_against)
         sampled = paired(arms, args.paired_against, "sampled_outcomes")
         for what, t in (("greedy", table), ("sampled", sampled)):
             print()
             print(paired_markdown(t, args.paired_against, what))
+        unpaired = unpaired_sampled(arms, args.paired_against)
+        print(f"\n| arm | sampled minus {args.paired_against}, from the counts (unpaired), mean over seeds [95% CI] (per seed) |"
+              "\n| --- | --- |")
+        for name, entry in unpaired.items():
+            print(f"| {name} | {_cell(entry)} |")
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump({"arms": {k: {kk: vv for kk, vv in v.items() if kk != "seeds"} for k, v in arms.items()},
                        "runs": runs, "paired": table, "paired_sampled": sampled,
+                       "unpaired_sampled": unpaired,
                        "paired_against": args.paired_against}, f, indent=1)
     if args.figure_dir:
         os.makedirs(args.figure_dir, exist_ok=True)

@@ -172,7 +172,7 @@ def test_compare_runs_plots_and_tabulates(tmp_path):
 def test_arms_report_pairs_arms_episode_by_episode():
     import numpy as np
 
-    from experiments.arms_report import paired, paired_difference, summarize
+    from experiments.arms_report import paired, paired_difference, summarize, unpaired_difference, unpaired_sampled
 
     rng = np.random.default_rng(0)
     base = rng.random(100) < 0.3
@@ -209,6 +209,17 @@ def test_arms_report_pairs_arms_episode_by_episode():
     assert disagree["ci95"][1] - disagree["ci95"][0] > agree["ci95"][1] - agree["ci95"][0]
     with pytest.raises(SystemExit, match="no arm 'nope'"):
         paired(arms, "nope")
+    # without the episodes, the counts alone: the same difference, a wider interval (pairing cancels the
+    # episodes both arms share)
+    pair = [(arm_last.astype(float), ref_last.astype(float))]
+    loose, tight = unpaired_difference(pair), paired_difference(pair)
+    assert loose["diff"] == pytest.approx(tight["diff"]) and loose["unpaired"]
+    assert loose["ci95"][1] - loose["ci95"][0] > 2 * (tight["ci95"][1] - tight["ci95"][0])
+    for name, rate in (("arm", 0.5), ("ref", 0.4)):
+        for r in arms[name]["seeds"].values():
+            r["evals"][-1].update(sampled=rate, episodes=100)
+    counted = unpaired_sampled(arms, "ref")["arm"]
+    assert counted["pooled"]["diff"] == pytest.approx(0.10) and set(counted["per_seed"]) == {"0", "1"}
 
 
 @functools.lru_cache(maxsize=None)
