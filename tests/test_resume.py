@@ -164,8 +164,10 @@ sys.exit(main(sys.argv[1:]))
 
 
 def _temporary(ck_dir) -> set:
-    """Orbax writes a checkpoint into a temporary folder ("<epoch>.orbax-checkpoint-tmp-...") first."""
-    return {n for n in os.listdir(ck_dir) if "tmp" in n} if os.path.isdir(ck_dir) else set()
+    """Orbax writes a checkpoint into a temporary folder ("<epoch>.orbax-checkpoint-tmp-...") first. (Only
+    those: the fingerprint's own "fingerprint.json.tmp" lives for a moment at the start, and a kill aimed
+    at it would land before any checkpoint write.)"""
+    return {n for n in os.listdir(ck_dir) if ".orbax-checkpoint-tmp" in n} if os.path.isdir(ck_dir) else set()
 
 
 def test_runs_killed_at_random_points_resume_to_the_same_result(setup, uninterrupted):
