@@ -81,9 +81,9 @@ def main(argv=None):
                 json.dump(result, f, indent=1)
 
     t0 = time.perf_counter()
-    jax.block_until_ready(tr.epoch(state, 0))
+    jax.block_until_ready(tr.epoch(state))
     record(compile_s=time.perf_counter() - t0)
-    epoch_s = _time(lambda: tr.epoch(state, 0), args.repeats)
+    epoch_s = _time(lambda: tr.epoch(state), args.repeats)
     record(epoch_s=epoch_s, epochs_300_min=300 * epoch_s / 60)
 
     roll = jax.jit(tr.rollout_phase)

@@ -55,8 +55,9 @@ def _say(msg):
 
 def build_probe(cfg, env, raw_policy, stats):
     """(trainer, probe, empty_pools): ``probe(state, pools) -> (state, pools, columns)`` runs one batch at
-    lr = 0 and returns every variant's per-rollout score (jitted once; ``success_transform`` is the no-leak
-    test's hook, as in ``Trainer.epoch``)."""
+    lr = 0 and returns every variant's per-rollout score (jitted once). ``probe(state, pools, rollouts)``
+    scores a given record of ``trainer.sample_rollouts`` instead of sampling one (the no-leak test corrupts
+    its success)."""
     import jax
     import jax.numpy as jnp
 
@@ -79,8 +80,8 @@ def build_probe(cfg, env, raw_policy, stats):
         return {name: ExpertPool.empty(env.n_tasks, t.pool_size, trainer.t_max, ttrl.SIMILARITY_SPACES[space])
                 for name, (space, _, _) in SIMILARITY_VARIANTS.items()}
 
-    def probe(state, pools, success_transform=0):
-        rec = trainer.rollout_phase(state, success_transform)
+    def probe(state, pools, rollouts=None):
+        rec = trainer.with_horizons(trainer.sample_rollouts(state) if rollouts is None else rollouts)
         pool, s, aux = trainer.scoring_phase(state, rec)
         limit, valid = rec["limit"], rec["valid"]
         horizons = {h: ttrl.effective_chunks(h, rec, chunk, limit, t.idle_chunks, t.idle_threshold)

@@ -77,7 +77,7 @@ def start(cfg, env, stats, obs_spec) -> Prepared | None:
 
     def compile_epoch():
         state = jax.eval_shape(lambda p: trainer.init_state(p, cfg.seed), params)
-        trainer.epoch.lower(state, 0).compile()
+        trainer.epoch.lower(state).compile()
 
     jobs = [(compile_evaluators, concurrent.futures.Future()), (compile_epoch, concurrent.futures.Future())]
 

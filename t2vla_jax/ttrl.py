@@ -9,8 +9,10 @@
 
 The env's success enters only (a) the ``env_success`` oracle's reward and horizon, (b) the monitoring
 metrics and the per-rollout record's success columns, and (c) ``ttrl.horizon: first_success``, the
-paper-literal horizon kept to measure how much that setup leans on success (it leaks by design); the ``random`` control arm's reward is drawn independently of everything. ``success_transform`` (0 identity, 1 negation, 2 coin flips) exists so the no-leak test can
-corrupt it and check that nothing in a self-reward mode changes.
+paper-literal horizon kept to measure how much that setup leans on success (it leaks by design); the
+``random`` control arm's reward is drawn independently of everything. The epoch is ``rollout_phase``
+followed by ``epoch_from_rollouts``, so a test can corrupt success inside the env (a Brax ``Wrapper``) or in
+the rollout record and check that nothing a self-reward mode computes changes.
 """
 
 from __future__ import annotations
@@ -105,12 +107,6 @@ def sanitize_rollouts(rec):
     return out
 
 
-def perturb_success(success, mode, key):
-    """The no-leak test hook: 0 keeps, 1 negates, 2 replaces the env's success by coin flips."""
-    noise = jax.random.bernoulli(key, 0.5, success.shape)
-    return jnp.select([mode == 1, mode == 2], [~success, noise], success)
-
-
 def confidence_window(chunk_mask, first_chunks: int):
     """The chunks a rollout's confidence averages: those of its effective horizon (``first_chunks`` 0), or
     only the first ``first_chunks`` of them."""
@@ -144,7 +140,7 @@ def scored_policy(policy, stats, token_mask: str, gripper_sign: bool):
 
 
 def epoch_keys(rng):
-    """The epoch's keys, derived once from the state's: (next rng, start, rollout, update, success noise)."""
+    """The epoch's keys, derived once from the state's: (next rng, start, rollout, update, scoring)."""
     return jax.random.split(rng, 5)
 
 
@@ -255,8 +251,7 @@ class Trainer:
         self.optimizer = make_optimizer(t, t.epochs * t.update_epochs * t.minibatches)
         # the action statistics are the compiled epoch's argument (actions.StatsBound): ``use_stats`` swaps
         # in other values of the same layout without compiling again
-        self.epoch = StatsBound(jax.jit(lambda state, stats, success_transform=0: self._epoch(
-            state, success_transform, stats)), stats)
+        self.epoch = StatsBound(jax.jit(lambda state, stats: self._epoch(state, stats)), stats)
 
     def use_stats(self, stats) -> None:
         """Run with ``stats`` from now on (the same constant dimensions as the trainer was built with, which
@@ -366,21 +361,30 @@ class Trainer:
         (params, opt_state), diags = jax.lax.scan(step, (state.params, state.opt_state), batches)
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, diags)
 
-    def rollout_phase(self, state: TrainState, success_transform=0, stats=None):
-        """Phase 1: sample the groups and roll them out; the effective horizons."""
-        t, chunk = self.t, self.chunk
-        _, k_start, k_roll, _, k_noise = epoch_keys(state.rng)
+    def rollout_phase(self, state: TrainState, stats=None):
+        """Phase 1: sample the groups and roll them out (``sample_rollouts``); the effective horizons
+        (``with_horizons``)."""
+        return self.with_horizons(self.sample_rollouts(state, stats))
+
+    def sample_rollouts(self, state: TrainState, stats=None):
+        """The groups' rollouts as recorded, with each task's horizon in chunks (``limit``)."""
+        _, k_start, k_roll, _, _ = epoch_keys(state.rng)
         start, task_ids, group_ids, init_ids = self._start_states(k_start)
         stats = self.stats if stats is None else stats
         _, rec = rollout(self.env, self.policy, state.params, stats, start, k_roll, n_chunks=self.n_chunks,
-                         temperature=t.temperature, ref_params=state.ref_params)
-        rec["success"] = perturb_success(rec["success"], success_transform, k_noise)  # monitoring / oracle only
+                         temperature=self.t.temperature, ref_params=state.ref_params)
         rec = sanitize_rollouts(rec)
-        limit = horizon_chunks(start.info["horizon"], chunk, self.n_chunks)
-        n_valid = effective_chunks("first_success" if self.oracle else t.horizon, rec, chunk, limit,
-                                   t.idle_chunks, t.idle_threshold)
-        rec.update(task_ids=task_ids, group_ids=group_ids, init_ids=init_ids, n_valid=n_valid, limit=limit)
+        limit = horizon_chunks(start.info["horizon"], self.chunk, self.n_chunks)
+        rec.update(task_ids=task_ids, group_ids=group_ids, init_ids=init_ids, limit=limit)
         return rec
+
+    def with_horizons(self, rec):
+        """``rec`` with each rollout's effective horizon in chunks (``n_valid``): success's first step for
+        the oracle, ``ttrl.horizon`` otherwise."""
+        t = self.t
+        n_valid = effective_chunks("first_success" if self.oracle else t.horizon, rec, self.chunk, rec["limit"],
+                                   t.idle_chunks, t.idle_threshold)
+        return {**rec, "n_valid": n_valid}
 
     def scoring_phase(self, state: TrainState, rec):
         """Phases 2-4 up to the advantage: confidence, experts, pool, DTW, reward, advantages."""
@@ -414,9 +418,13 @@ class Trainer:
         k_upd = epoch_keys(state.rng)[3]
         return self._update(state, rec, chunk_mask, advantages, k_upd)
 
-    def _epoch(self, state: TrainState, success_transform=0, stats=None):
+    def _epoch(self, state: TrainState, stats=None):
+        return self.epoch_from_rollouts(state, self.rollout_phase(state, stats))
+
+    def epoch_from_rollouts(self, state: TrainState, rec):
+        """Phases 2-5 on a rollout record (``rollout_phase``'s): scoring, the update, the next state, metrics
+        and extras. The env's success in ``rec`` reaches only the oracle's reward and the monitoring."""
         t = self.t
-        rec = self.rollout_phase(state, success_transform, stats)
         pool, s, aux = self.scoring_phase(state, rec)
         lengths, chunk_mask, env_success, conf = aux["lengths"], aux["chunk_mask"], aux["env_success"], aux["conf"]
         params, opt_state, diag = self.update_phase(state, rec, chunk_mask, s.advantage)

@@ -155,7 +155,7 @@ def run_ttrl(cfg, prepared=None):
         elif start < epochs:  # the first call of the jitted epoch compiles it before it runs
             say(f"[ttrl] compiling the epoch (first call, ~1 min on CPU, less from the compilation cache), then "
                 f"epochs {start + 1}-{epochs} ...")
-        state = train_loop(lambda st: p.trainer.epoch(st, 0), state, start, epochs,
+        state = train_loop(p.trainer.epoch, state, start, epochs,
                            [record_epoch, evaluation_cadence, checkpoint_cadence, console])
     except NonFiniteEpoch as e:
         last = ckpts.latest()

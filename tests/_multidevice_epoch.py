@@ -26,7 +26,7 @@ def main():
         "image": ((32, 32, 3), np.uint8), "proprio": ((6,), np.float32), "instruction": ((20,), np.int32)}.items()})
     params = checkpoint.load_policy(base, like)
     tr = ttrl.Trainer(cfg, env, policy, ActionStats.from_json(meta["action_stats"]), mesh=ttrl.default_mesh())
-    new, metrics, extras = tr.epoch(tr.init_state(params, cfg.seed), 0)
+    new, metrics, extras = tr.epoch(tr.init_state(params, cfg.seed))
     leaves = {f"param_{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(new.params))}
     np.savez(out, n_devices=len(jax.devices()), reward=np.asarray(extras["reward"]),
              advantage=np.asarray(extras["advantage"]), confidence=np.asarray(extras["confidence"]), **leaves)

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import Wrapper
 
 import t2vla_jax  # noqa: F401
 from envs.env import make_suite
@@ -261,7 +262,7 @@ def prepared(env, base):
     jax.monitoring.register_event_duration_secs_listener(on_event)
     try:
         first_eval = prep.evaluator(params)
-        first_epoch = prep.trainer.epoch(state, 0)
+        first_epoch = prep.trainer.epoch(state)
         jax.block_until_ready((first_eval, first_epoch))
     finally:
         jax.monitoring.unregister_event_duration_listener(on_event)
@@ -319,7 +320,7 @@ def _leaves_equal(a, b):
 
 def test_epoch_runs_and_updates(self_trainer):
     tr, state = self_trainer
-    new, m, ex = tr.epoch(state, 0)
+    new, m, ex = tr.epoch(state)
     assert int(new.epoch) == 1 and bool(m["finite"])
     assert -1.0 <= float(m["advantage_success_r_within"]) <= 1.0
     assert not _leaves_equal(new.params, state.params)  # the policy moved
@@ -328,24 +329,59 @@ def test_epoch_runs_and_updates(self_trainer):
     assert ex["confidence"].shape == (4,) and np.all(np.asarray(ex["length"]) % 8 == 0)
     # groups share their start: identical confidences would be a bug only if the samples were identical
     assert float(jnp.std(ex["confidence"])) > 0
-    new2, m2, _ = tr.epoch(new, 0)
+    new2, m2, _ = tr.epoch(new)
     assert int(new2.epoch) == 2 and bool(m2["finite"])
 
 
-def test_no_reward_leak_in_self_reward_mode(self_trainer, tmp_path):
-    """Corrupting the env's success (negation, coin flips) changes nothing a self-reward epoch computes."""
+class CoinFlipSuccess(Wrapper):
+    """The env with its success replaced, at reset and at every step, by coin flips independent of everything
+    the env does: a self-reward that read any function of success (even one a negation keeps, such as its
+    spread within a group) would change, through the env state, the observations or the rollout scan."""
+
+    def _flip(self, state):
+        key, sub = jax.random.split(state.info["coin"])
+        flips = jax.random.bernoulli(sub, 0.5, state.info["success"].shape)
+        return state.replace(info={**state.info, "success": flips, "coin": key},
+                             metrics={**state.metrics, "success": flips.astype(jnp.float32)})
+
+    def reset_to(self, rng, task_id, init_index):
+        state = self.env.reset_to(rng, task_id, init_index)
+        return self._flip(state.replace(info={**state.info, "coin": jax.random.fold_in(rng, 17)}))
+
+    def step(self, state, action, observe=True):
+        return self._flip(self.env.step(state, action, observe=observe))
+
+
+def corrupt_success(rec, mode):
+    """A rollout record (``Trainer.sample_rollouts``) with its success negated or replaced by coin flips."""
+    success = rec["success"]
+    flips = jax.random.bernoulli(jax.random.PRNGKey(5), 0.5, success.shape)
+    return {**rec, "success": ~success if mode == "negate" else flips}
+
+
+def test_no_reward_leak_in_self_reward_mode(self_trainer, env, tmp_path):
+    """Success replaced by coin flips inside the environment itself (``CoinFlipSuccess``): a self-reward epoch
+    computes the same parameters, pool, rewards, advantages and per-rollout record; only the monitoring
+    success changes (so the corruption is real)."""
     tr, state = self_trainer
-    ref = tr.epoch(state, 0)
-    for corrupt in (1, 2):
-        out = tr.epoch(state, corrupt)
-        assert _leaves_equal(out[0].params, ref[0].params)
-        assert _leaves_equal(out[0].pool, ref[0].pool)
-        for k in ("reward", "advantage", "confidence", "length"):
-            np.testing.assert_array_equal(np.asarray(out[2][k]), np.asarray(ref[2][k]))
-    # ... while the monitoring signal itself did change (the corruption is real)
-    assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
-    _assert_record_blind_to_success(tr, state, ref)
+    ref = tr.epoch(state)
+    out = ttrl.Trainer(tr.cfg, CoinFlipSuccess(env), tr.policy, tr.stats).epoch(state)
+    assert_blind_to_success(ref, out)
     _assert_record_round_trip(tr, ref[2]["rollouts"], tmp_path)
+
+
+def assert_blind_to_success(ref, out):
+    """Two epochs' outputs (state, metrics, extras) that differ only in the env's success: everything but the
+    monitoring of success is equal, and that monitoring did change."""
+    assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
+    for k in ("reward", "advantage", "confidence", "length"):
+        np.testing.assert_array_equal(np.asarray(out[2][k]), np.asarray(ref[2][k]), err_msg=k)
+    monitoring = {"success", "success_in_horizon"}
+    for k, v in ref[2]["rollouts"].items():
+        if k not in monitoring:
+            np.testing.assert_array_equal(np.asarray(out[2]["rollouts"][k]), np.asarray(v), err_msg=k)
+    assert not np.array_equal(np.asarray(out[2]["rollouts"]["success_in_horizon"]),
+                              np.asarray(ref[2]["rollouts"]["success_in_horizon"]))
 
 
 def _assert_record_round_trip(tr, columns, tmp_path):
@@ -365,43 +401,6 @@ def _assert_record_round_trip(tr, columns, tmp_path):
         runlog.read_rollouts(str(tmp_path / "none"))
 
 
-def _assert_record_blind_to_success(tr, state, ref):
-    """The per-rollout record under corrupted success: only its monitoring columns may change."""
-    monitoring = {"success", "success_in_horizon"}
-    for corrupt in (1, 2):
-        rec = tr.epoch(state, corrupt)[2]["rollouts"]
-        for k, v in ref[2]["rollouts"].items():
-            if k not in monitoring:
-                np.testing.assert_array_equal(np.asarray(rec[k]), np.asarray(v), err_msg=k)
-
-
-def test_no_reward_leak_upstream_of_the_record(self_trainer, env):
-    """Success negated inside the environment itself, at reset and at every step (a Brax ``Wrapper``), so a
-    leak through the env state, the observations or the rollout scan would show: a self-reward epoch
-    computes the same parameters, pool, rewards and advantages; only the monitoring success flips."""
-    from brax.envs.base import Wrapper
-
-    class NegatedSuccess(Wrapper):
-        def _negate(self, state):
-            info = {**state.info, "success": ~state.info["success"]}
-            return state.replace(info=info, metrics={**state.metrics, "success": info["success"].astype(jnp.float32)})
-
-        def reset_to(self, rng, task_id, init_index):
-            return self._negate(self.env.reset_to(rng, task_id, init_index))
-
-        def step(self, state, action, observe=True):
-            return self._negate(self.env.step(state, action, observe=observe))
-
-    tr, state = self_trainer
-    ref = tr.epoch(state, 0)
-    other = ttrl.Trainer(tr.cfg, NegatedSuccess(env), tr.policy, tr.stats)
-    out = other.epoch(state, 0)
-    assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
-    for k in ("reward", "advantage", "confidence", "length"):
-        np.testing.assert_array_equal(np.asarray(out[2][k]), np.asarray(ref[2][k]), err_msg=k)
-    assert not np.array_equal(np.asarray(out[2]["rollouts"]["success"]), np.asarray(ref[2]["rollouts"]["success"]))
-
-
 def _sampled_chunks(tr, params, data, n=2, c=2):
     """The chunk fields of a rollout record (``obs``, ``aux``, ``log_prob``, shaped (n, c, ...)) as the
     policy samples them at the run's temperature, from demonstration observations (no env program)."""
@@ -415,7 +414,7 @@ def _sampled_chunks(tr, params, data, n=2, c=2):
 
 def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env, data):
     tr, state = self_trainer
-    new, _, _ = tr.epoch(state, 0)  # the policy has moved away from its reference
+    new, _, _ = tr.epoch(state)  # the policy has moved away from its reference
     rec = _sampled_chunks(tr, new.params, data)
     key = jax.random.PRNGKey(0)
     # re-scoring under the parameters that sampled reproduces the recorded log-probs ...
@@ -434,13 +433,13 @@ def test_reference_confidence_rescores_under_the_frozen_policy(self_trainer, env
 def test_non_finite_values_are_flagged(self_trainer):
     tr, state = self_trainer
     bad = state.replace(params=jax.tree_util.tree_map(lambda x: x * jnp.nan, state.params))
-    _, m, _ = tr.epoch(bad, 0)
+    _, m, _ = tr.epoch(bad)
     assert not bool(m["finite"])
 
 
 def test_train_state_checkpoint_round_trip(self_trainer, tmp_path):
     tr, state = self_trainer
-    new, _, _ = tr.epoch(state, 0)
+    new, _, _ = tr.epoch(state)
     ck = checkpoint.TrainCheckpoints(str(tmp_path / "ck"), keep=2)
     for e in (1, 2, 3):
         ck.save(e, new, {"evals": [{"epoch": e}]})
@@ -466,7 +465,7 @@ def test_multi_device_matches_single_device(self_trainer, base, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     got = np.load(out)
     assert int(got["n_devices"]) == 4
-    new, _, ex = tr.epoch(state, 0)
+    new, _, ex = tr.epoch(state)
     np.testing.assert_allclose(got["confidence"], np.asarray(ex["confidence"]), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(got["reward"], np.asarray(ex["reward"]), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(got["advantage"], np.asarray(ex["advantage"]), rtol=1e-3, atol=1e-3)

@@ -13,8 +13,17 @@ import t2vla_jax  # noqa: F401
 from t2vla_jax import ttrl
 from t2vla_jax.config import load_config
 from t2vla_jax.policies import make_policy
-from test_pipeline import (STEPS, _assert_record_blind_to_success, _leaves_equal, _obs_spec,  # noqa: F401
-                           base, data, env, tiny_overrides)
+from test_pipeline import (STEPS, _leaves_equal, _obs_spec, assert_blind_to_success, base,  # noqa: F401
+                           corrupt_success, data, env, tiny_overrides)
+
+
+def phase_split(tr):
+    """``tr``'s epoch in two compiled halves, so that one sampled record can be scored as it came and with its
+    success corrupted: ``sample(state) -> record`` and ``learn(state, record) -> (state, metrics, extras)``
+    (the effective horizons are computed in ``learn``, so a horizon that read success would show)."""
+    sample = jax.jit(lambda state: tr.sample_rollouts(state))
+    learn = jax.jit(lambda state, rec: tr.epoch_from_rollouts(state, tr.with_horizons(rec)))
+    return sample, learn
 
 
 @pytest.mark.parametrize("kind", ["discrete", "flow"])
@@ -53,16 +62,15 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     state = tr.init_state(par, 0)
     if kind == "discrete":
         assert (tr.chunk, tr.n_chunks) == (4, 4)
-        rec = jax.eval_shape(tr.rollout_phase, state)  # shapes only: the epoch below compiles the rollout
+        rec = jax.eval_shape(tr.rollout_phase, state)  # shapes only: `sample` below compiles the rollout
         scored = 4 * len(tr.policy.acted_dims)  # the 4 executed actions' tokens of the dimensions the env acts on
         assert rec["action"].shape == (4, 16, 7) and rec["log_prob"].shape == (4, 4, scored) and rec["kl"].shape == (4, 4)
-    ref = tr.epoch(state, 0)
+    sample, learn = phase_split(tr)
+    rec = sample(state)
+    ref = learn(state, rec)
     assert bool(ref[1]["finite"]) and not _leaves_equal(ref[0].params, state.params)
-    for corrupt in (1, 2):
-        out = tr.epoch(state, corrupt)
-        assert _leaves_equal(out[0].params, ref[0].params) and _leaves_equal(out[0].pool, ref[0].pool)
-    _assert_record_blind_to_success(tr, state, ref)
-    assert not np.array_equal(np.asarray(tr.epoch(state, 1)[2]["success"]), np.asarray(ref[2]["success"]))
+    for corrupt in ("negate", "coin"):
+        assert_blind_to_success(ref, learn(state, corrupt_success(rec, corrupt)))
     # the fixed horizon counts every chunk (the tiny base rarely stops sooner, so the length-neutral
     # regression is traced here but its effect is tested in test_scoring); the end-effector pool stores 4
     # features a step
@@ -78,24 +86,22 @@ def test_oracle_mode_reads_success(env, base):
     cfg_o = load_config(None, tiny_overrides(**{"reward.mode": "env_success", "ttrl.group_size": 4}))
     tr = ttrl.Trainer(cfg_o, env, policy, stats)
     state = tr.init_state(params, 0)
-    ref = tr.epoch(state, 0)
-    outs = [tr.epoch(state, corrupt) for corrupt in (1, 2)]
-    for out in outs:
-        assert not np.array_equal(np.asarray(out[2]["reward"]), np.asarray(ref[2]["reward"]))
+    sample, learn = phase_split(tr)
+    rec = sample(state)
+    ref = learn(state, rec)
+    for corrupt in ("negate", "coin"):
+        assert not np.array_equal(np.asarray(learn(state, corrupt_success(rec, corrupt))[2]["reward"]),
+                                  np.asarray(ref[2]["reward"]))
     # corrupted per step, success comes early in every rollout (a constant reward, no advantage); so the
     # advantage's dependence on success is shown with one success per group set by hand, on a record of
-    # the rollout phase's structure (jax.eval_shape: the rollout is not compiled again) whose rollouts all
-    # run their full horizon
-    rec = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(tr.rollout_phase, state))
-    rec.update(valid=jnp.ones_like(rec["valid"]), n_valid=jnp.full_like(rec["n_valid"], tr.n_chunks),
-               limit=jnp.full_like(rec["limit"], tr.n_chunks), group_ids=jnp.repeat(jnp.arange(tr.t.groups), tr.t.group_size),
+    # the same structure whose rollouts all run their full horizon (the compiled ``learn`` serves it)
+    rec = jax.tree_util.tree_map(jnp.zeros_like, rec)
+    rec.update(valid=jnp.ones_like(rec["valid"]), limit=jnp.full_like(rec["limit"], tr.n_chunks),
+               group_ids=jnp.repeat(jnp.arange(tr.t.groups), tr.t.group_size),
                task_ids=jnp.repeat(jnp.arange(tr.t.groups) % env.n_tasks, tr.t.group_size))
-    success = jnp.zeros_like(rec["success"]).at[::4].set(True)
-    score = jax.jit(tr.scoring_phase)  # one compile for both calls
-    _, scores, _ = score(state, dict(rec, success=success))
-    assert float(jnp.abs(scores.advantage).max()) > 0
-    _, none, _ = score(state, dict(rec, success=jnp.zeros_like(rec["success"])))
-    assert float(jnp.abs(none.advantage).max()) == 0
+    success = jnp.zeros_like(rec["success"]).at[::4, -1].set(True)  # at the last step: full horizons
+    assert float(jnp.abs(learn(state, dict(rec, success=success))[2]["advantage"]).max()) > 0
+    assert float(jnp.abs(learn(state, rec)[2]["advantage"]).max()) == 0
 
 
 def test_one_update_moves_log_probs_with_the_advantage(env, base):
@@ -131,7 +137,8 @@ def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
     cfg_d = load_config(None, tiny_overrides(**{"ttrl.group_size": 4, "ttrl.lr": 0, "ttrl.temperature": 1.6}))
     trainer, probe, empty_pools = diagnose.build_probe(cfg_d, env, policy, stats)
     state = trainer.init_state(params, 0)
-    _, pools, ref = probe(state, empty_pools())
+    rec = jax.jit(trainer.sample_rollouts)(state)
+    _, pools, ref = probe(state, empty_pools(), rec)
     n = trainer.n_rollouts
     names = set(ref)
     for tok in diagnose.DISCRETE_TOKENS:
@@ -145,8 +152,8 @@ def test_diagnose_probe_scores_every_variant_without_reading_success(env, base):
     assert not np.allclose(ref["confidence/acted_sign@T/fixed"], ref["confidence/acted_sign@T1/fixed"])
     assert np.all(np.asarray(ref["length/fixed"]) == STEPS)
     reads_success = {"success", "length/first_success"} | {k for k in names if k.endswith("/first_success")}
-    for corrupt in (1, 2):
-        out = probe(state, empty_pools(), corrupt)[2]
+    for corrupt in ("negate", "coin"):
+        out = probe(state, empty_pools(), corrupt_success(rec, corrupt))[2]
         for k in names - reads_success:
             np.testing.assert_array_equal(np.asarray(out[k]), np.asarray(ref[k]), err_msg=k)
     cols = {k: np.asarray(v) for k, v in ref.items()}

@@ -66,14 +66,14 @@ class _StubTrainer(ttrl.Trainer):
         self.optimizer = ttrl.make_optimizer(cfg.ttrl, cfg.ttrl.epochs * cfg.ttrl.update_epochs * cfg.ttrl.minibatches)
         jitted = jax.jit(self._epoch)
 
-        def epoch(state, success_transform=0):
-            out = jitted(state, success_transform)
+        def epoch(state):
+            out = jitted(state)
             _StubTrainer.seen.append((state, out[0], jax.device_get(out[1])))
             return out
 
         self.epoch = epoch
 
-    def rollout_phase(self, state, success_transform=0, stats=None):
+    def rollout_phase(self, state, stats=None):
         n, c = self.n_rollouts, self.n_chunks
         # rollouts told apart by x (else the advantages cancel); x = 0 for all from BAD_EPOCH on
         obs = {"x": jnp.where(state.epoch >= BAD_EPOCH, 0.0, 1.0) * jnp.broadcast_to(1.0 + jnp.arange(n)[:, None], (n, c))}
