@@ -21,7 +21,7 @@ def phase_split(tr):
     """``tr``'s epoch in two compiled halves, so that one sampled record can be scored as it came and with its
     success corrupted: ``sample(state) -> record`` and ``learn(state, record) -> (state, metrics, extras)``
     (the effective horizons are computed in ``learn``, so a horizon that read success would show)."""
-    sample = jax.jit(lambda state: tr.sample_rollouts(state))
+    sample = jax.jit(tr.sample_rollouts)
     learn = jax.jit(lambda state, rec: tr.epoch_from_rollouts(state, tr.with_horizons(rec)))
     return sample, learn
 
