@@ -22,7 +22,6 @@ os.environ["T2VLA_NO_COMPILE_CACHE"] = "1"
 
 import t2vla_jax  # noqa: E402,F401
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 
 
 def _time(fn, repeats):
@@ -35,11 +34,7 @@ def _time(fn, repeats):
 
 
 def main(argv=None):
-    from envs.env import make_suite, observation_spec
-    from t2vla_jax.actions import ActionStats
-    from t2vla_jax.config import load_config
-    from t2vla_jax.policies import make_policy
-    from t2vla_jax.ttrl import Trainer
+    from scaling_curve import build_trainer  # the same trainer set-up as the scaling curve's
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suite", default="spatial")
@@ -51,19 +46,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", default=None, help="write the result as JSON here")
     args = p.parse_args(argv)
-    over = [f"env.suite={args.suite}", f"policy.kind={args.policy}", f"policy.size={args.size}",
-            f"ttrl.groups={args.groups}", f"ttrl.group_size={args.group_size}"]
-    if args.max_steps:
-        over.append(f"env.max_steps={args.max_steps}")
-    cfg = load_config(None, over)
-    env = make_suite(args.suite)[0]
-    policy = make_policy(cfg.policy)
-    params = policy.init(jax.random.PRNGKey(0), observation_spec(cfg.env.image_size))
-    acts = np.random.default_rng(0).uniform(-1, 1, (512, 7))
-    acts[:, 3:5] = 0
-    stats = ActionStats.from_actions(acts)
-    tr = Trainer(cfg, env, policy, stats)
-    state = tr.init_state(params, 0)
+    tr, state, _ = build_trainer(args.suite, args.policy, args.size, args.groups, args.group_size, args.max_steps)
 
     result = {
         "suite": args.suite, "policy": args.policy, "size": args.size, "rollouts": tr.n_rollouts,
