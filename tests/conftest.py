@@ -5,6 +5,7 @@ import os
 import shutil
 import tempfile
 
+import pytest
 import t2vla_jax  # noqa: F401  (must precede any JAX use)
 from hypothesis import HealthCheck, settings
 
@@ -17,6 +18,7 @@ _CACHE_VAR = "T2VLA_TEST_SESSION_CACHE_DIR"
 
 
 def pytest_configure(config):
+    config.addinivalue_line("markers", "integration: MJX rollouts, policies compiled and trained, notebooks and CLI runs (the slow tier)")
     if os.environ.get("T2VLA_TEST_CACHE") == "0":
         return
     if not hasattr(config, "workerinput") and _CACHE_VAR not in os.environ:
@@ -29,6 +31,25 @@ def pytest_configure(config):
         os.environ["JAX_COMPILATION_CACHE_DIR"] = path
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# The modules that take most of the suite's time, in the order the xdist workers should start them (longest
+# first, so that the run does not end with one worker on a long module while the other idles; xdist's own
+# reorder sorts by test count, which puts the few-but-slow notebook and resume modules last). test_pipeline_variants
+# comes after test_pipeline has compiled the fixtures' programs they share (the session cache above).
+_SLOWEST_FIRST = ("test_pipeline.py", "test_envs.py", "test_resume.py", "test_policies.py",
+                  "test_notebooks_training.py", "test_notebooks.py", "test_pipeline_variants.py", "test_tools.py",
+                  "test_update_bandit.py", "test_flow_confidence.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each module's order is kept
+    for item in items:  # the two tiers: `-m "not integration"` runs the core alone
+        if item.path.name in rank:
+            item.add_marker(pytest.mark.integration)
+    if hasattr(config.option, "loadscopereorder"):  # xdist: schedule the modules in this order
+        config.option.loadscopereorder = False
 
 
 def pytest_unconfigure(config):
