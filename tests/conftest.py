@@ -19,6 +19,8 @@ _CACHE_VAR = "T2VLA_TEST_SESSION_CACHE_DIR"
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "integration: MJX rollouts, policies compiled and trained, notebooks and CLI runs (the slow tier)")
+    if hasattr(config.option, "loadscopereorder"):  # xdist's controller schedules the modules as collected
+        config.option.loadscopereorder = False
     if os.environ.get("T2VLA_TEST_CACHE") == "0":
         return
     if not hasattr(config, "workerinput") and _CACHE_VAR not in os.environ:
@@ -48,8 +50,6 @@ def pytest_collection_modifyitems(config, items):
     for item in items:  # the two tiers: `-m "not integration"` runs the core alone
         if item.path.name in rank:
             item.add_marker(pytest.mark.integration)
-    if hasattr(config.option, "loadscopereorder"):  # xdist: schedule the modules in this order
-        config.option.loadscopereorder = False
 
 
 def pytest_unconfigure(config):
