@@ -18,7 +18,8 @@ _CACHE_VAR = "T2VLA_TEST_SESSION_CACHE_DIR"
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "integration: MJX rollouts, policies compiled and trained, notebooks and CLI runs (the slow tier)")
+    config.addinivalue_line(
+        "markers", "integration: MJX rollouts, policies compiled and trained, notebooks and CLI runs (the slow tier)")
     if hasattr(config.option, "loadscopereorder"):  # xdist's controller schedules the modules as collected
         config.option.loadscopereorder = False
     if os.environ.get("T2VLA_TEST_CACHE") == "0":
