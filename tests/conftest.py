@@ -20,8 +20,6 @@ _CACHE_VAR = "T2VLA_TEST_SESSION_CACHE_DIR"
 def pytest_configure(config):
     config.addinivalue_line(
         "markers", "integration: MJX rollouts, policies compiled and trained, notebooks and CLI runs (the slow tier)")
-    if hasattr(config.option, "loadscopereorder"):  # xdist's controller schedules the modules as collected
-        config.option.loadscopereorder = False
     if os.environ.get("T2VLA_TEST_CACHE") == "0":
         return
     if not hasattr(config, "workerinput") and _CACHE_VAR not in os.environ:
@@ -36,20 +34,15 @@ def pytest_configure(config):
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-# The modules that take most of the suite's time, in the order the xdist workers should start them (longest
-# first, so that the run does not end with one worker on a long module while the other idles; xdist's own
-# reorder sorts by test count, which puts the few-but-slow notebook and resume modules last). test_pipeline_variants
-# comes after test_pipeline has compiled the fixtures' programs they share (the session cache above).
-_SLOWEST_FIRST = ("test_pipeline.py", "test_envs.py", "test_resume.py", "test_policies.py",
-                  "test_notebooks_training.py", "test_notebooks.py", "test_pipeline_variants.py", "test_tools.py",
-                  "test_update_bandit.py", "test_flow_confidence.py")
+# The integration tier: MJX rollouts, compiled and trained policies, notebooks and CLI runs. The rest is the core.
+_INTEGRATION = {"test_pipeline.py", "test_envs.py", "test_resume.py", "test_policies.py", "test_notebooks_training.py",
+                "test_notebooks.py", "test_pipeline_variants.py", "test_tools.py", "test_update_bandit.py",
+                "test_flow_confidence.py"}
 
 
 def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(_SLOWEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each module's order is kept
     for item in items:  # the two tiers: `-m "not integration"` runs the core alone
-        if item.path.name in rank:
+        if item.path.name in _INTEGRATION:
             item.add_marker(pytest.mark.integration)
 
 
