@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import time
 
 os.environ["T2VLA_NO_COMPILE_CACHE"] = "1"
@@ -24,17 +23,8 @@ import t2vla_jax  # noqa: E402,F401
 import jax  # noqa: E402
 
 
-def _time(fn, repeats):
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
-
-
 def main(argv=None):
-    from scaling_curve import build_trainer  # the same trainer set-up as the scaling curve's
+    from scaling_curve import build_trainer, median_time  # the scaling curve's set-up and timing
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suite", default="spatial")
@@ -66,20 +56,20 @@ def main(argv=None):
     t0 = time.perf_counter()
     jax.block_until_ready(tr.epoch(state))
     record(compile_s=time.perf_counter() - t0)
-    epoch_s = _time(lambda: tr.epoch(state), args.repeats)
+    epoch_s = median_time(lambda: tr.epoch(state), args.repeats)
     record(epoch_s=epoch_s, epochs_300_min=300 * epoch_s / 60)
 
     roll = jax.jit(tr.rollout_phase)
     score = jax.jit(tr.scoring_phase)
     upd = jax.jit(tr.update_phase)
     rec = jax.block_until_ready(roll(state))
-    rollout_s = _time(lambda: roll(state), args.repeats)
+    rollout_s = median_time(lambda: roll(state), args.repeats)
     record(rollout_s=rollout_s, control_steps_per_s=tr.n_rollouts * tr.t_max / rollout_s)
     _, s, aux = jax.block_until_ready(score(state, rec))
-    scoring_s = _time(lambda: score(state, rec), args.repeats)
+    scoring_s = median_time(lambda: score(state, rec), args.repeats)
     record(scoring_s=scoring_s)
     jax.block_until_ready(upd(state, rec, aux["chunk_mask"], s.advantage))
-    update_s = _time(lambda: upd(state, rec, aux["chunk_mask"], s.advantage), args.repeats)
+    update_s = median_time(lambda: upd(state, rec, aux["chunk_mask"], s.advantage), args.repeats)
     record(update_s=update_s)
     compile_s = result["compile_s"]
     print(json.dumps(result, indent=1))

@@ -49,17 +49,20 @@ def build_trainer(suite, policy_kind, size, groups, group_size, max_steps=None, 
     return tr, tr.init_state(params, 0), env
 
 
-def time_epoch(tr, state, repeats):
-    """(compile_s, epoch_s): the first call (compile and one run) and the median of ``repeats`` later calls."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(tr.epoch(state))
-    compile_s = time.perf_counter() - t0
+def median_time(fn, repeats):
+    """The median wall time of ``repeats`` calls of ``fn``, each waited for (``block_until_ready``)."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(tr.epoch(state))
+        jax.block_until_ready(fn())
         times.append(time.perf_counter() - t0)
-    return compile_s, statistics.median(times)
+    return statistics.median(times)
+
+
+def time_epoch(tr, state, repeats):
+    """(compile_s, epoch_s): the first call (compile and one run) and the median of ``repeats`` later calls."""
+    compile_s = median_time(lambda: tr.epoch(state), 1)
+    return compile_s, median_time(lambda: tr.epoch(state), repeats)
 
 
 def latency_bound_up_to(points):
