@@ -52,7 +52,10 @@ class ManipulationEnv(Env):
     """All ten tasks of a suite in one MJX model; the task is chosen per episode (``State.info``)."""
 
     def __init__(self, suite: str | SuiteSpec, *, image_size: int = 32, camera_enabled: bool = True,
-                 wrist_camera: bool = False, tasks: list[str] | None = None):
+                 wrist_camera: bool = False, tasks: list[str] | None = None, physics: dict | None = None):
+        # physics: overrides of scene.PHYSICS_DEFAULTS (solver iterations, substeps, contact caps), for
+        # benchmarks/scene_levers.py; the shipped bases and every measurement use the defaults
+        self.physics = scene.physics_options(physics)
         if not isinstance(image_size, int) or not 8 <= image_size <= 256:
             raise ValueError(f"image_size must be an int in [8, 256], got {image_size!r}")
         self.suite = load_suite(suite) if isinstance(suite, str) else suite
@@ -67,7 +70,7 @@ class ManipulationEnv(Env):
         self.image_size = image_size
         self.camera_enabled = camera_enabled
         self.wrist_camera = wrist_camera
-        self.mj_model = mujoco.MjModel.from_xml_string(scene.scene_xml(list(self.suite.objects)))
+        self.mj_model = mujoco.MjModel.from_xml_string(scene.scene_xml(list(self.suite.objects), self.physics))
         self._sys = mjx.put_model(self.mj_model)
         self.tasks: TaskArrays = compile_tasks(self.suite)
         self._task_arrays = jax.tree_util.tree_map(jnp.asarray, vars(self.tasks))
@@ -244,7 +247,7 @@ class ManipulationEnv(Env):
                              metrics={**state.metrics, "success": success.astype(jnp.float32)}, info=info)
 
     def _physics_substeps(self, data: mjx.Data) -> mjx.Data:
-        return jax.lax.fori_loop(0, scene.SUBSTEPS, lambda _, d: mjx.step(self._sys, d), data)
+        return jax.lax.fori_loop(0, self.physics["substeps"], lambda _, d: mjx.step(self._sys, d), data)
 
     # ----------------------------------------------------------------------------------------------
     def ee_pose(self, data: mjx.Data):
@@ -312,16 +315,16 @@ def _cached_env(name: str, image_size: int, camera_enabled: bool, wrist_camera: 
 
 
 def make_suite(name: str, *, image_size: int = 32, camera_enabled: bool = True, wrist_camera: bool = False,
-               tasks: list[str] | None = None) -> tuple[ManipulationEnv, TaskArrays]:
+               tasks: list[str] | None = None, physics: dict | None = None) -> tuple[ManipulationEnv, TaskArrays]:
     """The environment of suite ``name`` and its compiled task table. Unknown names raise with the list."""
     from envs.tasks import suite_file
 
     suite_file(name)  # an unknown name or a missing file raises here, naming the valid suites
-    if tasks is None:
+    if tasks is None and physics is None:
         env = _cached_env(name, image_size, camera_enabled, wrist_camera)
     else:
         env = ManipulationEnv(name, image_size=image_size, camera_enabled=camera_enabled,
-                              wrist_camera=wrist_camera, tasks=tasks)
+                              wrist_camera=wrist_camera, tasks=tasks, physics=physics)
     return env, env.tasks
 
 

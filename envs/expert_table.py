@@ -23,8 +23,8 @@ from envs.expert import rollout_expert
 from envs.tasks import N_EVAL_INITS, SUITES
 
 
-def suite_table(name: str, n_inits: int, seed: int, batch: int):
-    env, tasks = make_suite(name, camera_enabled=False)
+def suite_table(name: str, n_inits: int, seed: int, batch: int, physics: dict | None = None):
+    env, tasks = make_suite(name, camera_enabled=False, physics=physics)
     horizon = int(tasks.horizon.max())
     f = jax.jit(jax.vmap(lambda k, t, i: rollout_expert(env, k, t, i, horizon)[1]["success"].any()))
     task_id = np.repeat(np.arange(env.n_tasks), n_inits)

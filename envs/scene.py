@@ -33,6 +33,23 @@ PHYSICS_DT = 0.01
 SUBSTEPS = round(CONTROL_DT / PHYSICS_DT)
 FINGER_OPEN = 0.035  # per-finger opening (m): fingers 8 cm apart, 7 cm between their inner faces
 EE_HOME = (0.0, -0.15, 0.25)
+# The solver and broad-phase settings of every scene, and the levers a benchmark may change one by one
+# (benchmarks/scene_levers.py): Newton iterations, line-search iterations, physics substeps per 50 ms control
+# step (the timestep is CONTROL_DT / substeps), and MJX's caps on candidate geom pairs and contact points.
+PHYSICS_DEFAULTS = {"iterations": 4, "ls_iterations": 8, "substeps": SUBSTEPS,
+                    "max_geom_pairs": MAX_GEOM_PAIRS, "max_contact_points": MAX_CONTACT_POINTS}
+
+
+def physics_options(overrides: dict | None = None) -> dict:
+    """PHYSICS_DEFAULTS with ``overrides`` applied; an unknown key or a non-positive int raises, naming it."""
+    out = dict(PHYSICS_DEFAULTS)
+    for key, value in (overrides or {}).items():
+        if key not in PHYSICS_DEFAULTS:
+            raise ValueError(f"unknown physics option {key!r}; valid options are {list(PHYSICS_DEFAULTS)}")
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"physics option {key!r} must be a positive int, got {value!r}")
+        out[key] = value
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,7 +223,8 @@ def park_positions(n: int) -> list[tuple[float, float]]:
     return [(-1.2 + 0.12 * i, 2.0) for i in range(n)]
 
 
-def scene_xml(objects: list[ObjectSpec]) -> str:
+def scene_xml(objects: list[ObjectSpec], physics: dict | None = None) -> str:
+    opt = physics_options(physics)
     names = [o.name for o in objects]
     if len(set(names)) != len(names):
         raise ValueError(f"object names must be unique, got {names}")
@@ -216,14 +234,14 @@ def scene_xml(objects: list[ObjectSpec]) -> str:
     fixtures = "".join(_fixture_xml(o) for o in objects if not o.movable)
     return f"""<mujoco model="t2vla_scene">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{PHYSICS_DT}" iterations="4" ls_iterations="8" integrator="implicitfast" cone="pyramidal">
+  <option timestep="{round(CONTROL_DT / opt['substeps'], 12)}" iterations="{opt['iterations']}" ls_iterations="{opt['ls_iterations']}" integrator="implicitfast" cone="pyramidal">
     <flag eulerdamp="disable"/>
   </option>
   <asset><material name="matte" rgba="1 1 1 1"/></asset>
   <default><geom solref="0.01 1" solimp="0.95 0.99 0.001"/></default>
   <custom>
-    <numeric name="max_geom_pairs" data="{MAX_GEOM_PAIRS}"/>
-    <numeric name="max_contact_points" data="{MAX_CONTACT_POINTS}"/>
+    <numeric name="max_geom_pairs" data="{opt['max_geom_pairs']}"/>
+    <numeric name="max_contact_points" data="{opt['max_contact_points']}"/>
   </custom>
   <worldbody>
     <light pos="0 -0.3 1.5" dir="0 0.2 -1"/>

@@ -79,6 +79,25 @@ def test_bad_names_raise_clear_errors():
         make_suite("goal", image_size=3)
 
 
+def test_physics_levers_reach_the_model_and_bad_ones_name_the_option():
+    # the shipped scene is the defaults; an override changes the compiled model (benchmarks/scene_levers.py)
+    from envs import scene
+
+    objects = list(load_suite("goal").objects)
+    default = scene.scene_xml(objects)
+    assert default == scene.scene_xml(objects, {}) == scene.scene_xml(objects, dict(scene.PHYSICS_DEFAULTS))
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(scene.scene_xml(objects, {"iterations": 2, "substeps": 4}))
+    assert (m.opt.iterations, m.opt.ls_iterations) == (2, 8) and m.opt.timestep == pytest.approx(0.0125)
+    m0 = mujoco.MjModel.from_xml_string(default)
+    assert (m0.opt.iterations, m0.opt.timestep) == (4, 0.01)  # timestep * substeps = the 50 ms control step
+    with pytest.raises(ValueError, match=r"unknown physics option 'solver'; valid options are \['iterations'"):
+        scene.physics_options({"solver": 1})
+    with pytest.raises(ValueError, match="'substeps' must be a positive int, got 0"):
+        make_suite("goal", physics={"substeps": 0})
+
+
 def test_reset_step_shapes_dtypes_and_jit_vmap(goal):
     env, tasks, reset, step = goal
     n = 4
