@@ -6,7 +6,9 @@ random control: the share of the update that points where the oracle's would), t
 local expert's similarity reward with the pool's, the fusion weight w, and the rollouts' effective length
 with the within-group r of the advantage and of success with it (an advantage that keeps favouring short
 rollouts once shortness no longer predicts success teaches the policy to stop early), and the AUROC of the
-advantage once its within-group dependence on length is removed (``signal_stats.length_neutral``).
+advantage once its within-group dependence on length is removed (``signal_stats.length_neutral``). A second
+table splits the same by task, over the first and the second half of the epochs: a reward that ranks well
+overall can still favour a failing mode on one task, where greedy success then collapses.
 
     python -m experiments.records_report RUN_DIR [RUN_DIR ...] [--out-json FILE] [--figure FILE]
 
@@ -16,6 +18,7 @@ Success is read here to *report* only; the records are written after the update.
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import sys
@@ -58,6 +61,49 @@ def epoch_rows(cols: dict) -> list[dict]:
             "r_within_success_length": signal_stats.within_group_r(length, s, g),
         })
     return rows
+
+
+def task_names(run_dir: str, n: int) -> list[str]:
+    """The tasks' names in the records' order: an evaluation summary lists them in the env's order, which is
+    the order of the records' task ids; ``task <i>`` where the run has no evaluation yet."""
+    for path in sorted(glob.glob(os.path.join(run_dir, "eval", "epoch_*.json"))):
+        with open(path) as f:
+            names = list(json.load(f)["tasks"])
+        if len(names) >= n:
+            return names
+    return [f"task {i}" for i in range(n)]
+
+
+def task_rows(cols: dict, names: list[str]) -> list[dict]:
+    """Per task, over the first and the second half of the recorded epochs: rollout success and the
+    within-group AUROC of the advantage for success (raw, and with length taken out in the second half)."""
+    valid = cols["valid"].astype(bool)
+    epochs = np.unique(cols["epoch"])
+    halves = (epochs[: max(1, len(epochs) // 2)], epochs[len(epochs) // 2:])
+    rows = []
+    for t in np.unique(cols["task"]):
+        row = {"task": names[int(t)] if int(t) < len(names) else f"task {int(t)}"}
+        for key, eps in zip(("first", "second"), halves):
+            m = valid & (cols["task"] == t) & np.isin(cols["epoch"], eps)
+            s, g, adv = cols["success"][m].astype(float), cols["group_uid"][m], cols["advantage"][m]
+            row[f"success_{key}"] = float(s.mean()) if m.any() else None
+            row[f"auroc_advantage_{key}"] = signal_stats.within_group_auroc(adv, s, g)
+            if key == "second":
+                row["auroc_advantage_length_neutral_second"] = signal_stats.within_group_auroc(
+                    signal_stats.length_neutral(adv, cols["length"][m].astype(float), g), s, g)
+        rows.append(row)
+    return rows
+
+
+def task_table(name: str, rows: list[dict]) -> str:
+    out = [f"#### {name}, by task (first half of the epochs -> second half)", "",
+           "| task | rollout success | AUROC advantage | AUROC advantage, length-neutral (second half) |",
+           "| --- | --- | --- | ---: |"]
+    for r in rows:
+        sf, ss = (("-" if v is None else f"{100 * v:.1f}%") for v in (r["success_first"], r["success_second"]))
+        out.append(f"| {r['task']} | {sf} -> {ss} | {_fmt(r['auroc_advantage_first'])} -> "
+                   f"{_fmt(r['auroc_advantage_second'])} | {_fmt(r['auroc_advantage_length_neutral_second'])} |")
+    return "\n".join(out)
 
 
 def _fmt(x, pct=False):
@@ -109,20 +155,27 @@ def main(argv=None) -> int:
     p.add_argument("--out-json", default=None)
     p.add_argument("--figure", default=None)
     args = p.parse_args(argv)
-    runs = {}
+    runs, by_task = {}, {}
     for d in args.runs:
+        name = os.path.basename(os.path.normpath(d))
         try:
-            runs[os.path.basename(os.path.normpath(d))] = epoch_rows(runlog.read_rollouts(d))
+            cols = runlog.read_rollouts(d)
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        runs[name] = epoch_rows(cols)
+        by_task[name] = task_rows(cols, task_names(d, int(cols["task"].max()) + 1))
     for name, rows in runs.items():
         print(table(name, rows) + "\n")
+        print(task_table(name, by_task[name]) + "\n")
     if args.out_json:
-        clean = {n: [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
-                     for r in rows] for n, rows in runs.items()}
+        def clean(rows):
+            return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                    for r in rows]
+        out = {n: clean(rows) for n, rows in runs.items()}
+        out["by_task"] = {n: clean(rows) for n, rows in by_task.items()}
         with open(args.out_json, "w") as f:
-            json.dump(clean, f, indent=1)
+            json.dump(out, f, indent=1)
     if args.figure:
         figure(runs, args.figure)
     return 0

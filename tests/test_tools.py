@@ -599,6 +599,33 @@ def test_records_report_separates_length_from_the_rest_of_the_advantage():
     assert epoch_rows(cols)[0]["auroc_advantage_length_neutral"] > 0.9
 
 
+def test_records_report_by_task_finds_the_task_whose_advantage_favours_failure(tmp_path):
+    """Pooled over tasks the advantage ranks successes well; split by task, the one task where it prefers
+    failures shows an AUROC below 0.5, and the names come from the run's evaluation summary."""
+    import json
+
+    import numpy as np
+
+    from experiments.records_report import task_names, task_rows
+
+    rng = np.random.default_rng(2)
+    n_groups, size, epochs = 24, 8, 4
+    group = np.tile(np.repeat(np.arange(n_groups), size), epochs)
+    epoch = np.repeat(np.arange(1, epochs + 1), n_groups * size)
+    task = group % 3
+    success = rng.random(group.size) < 0.5
+    advantage = np.where(task == 2, -1.0, 1.0) * (success - 0.5) + rng.normal(0, 0.1, group.size)
+    cols = {"epoch": epoch, "valid": np.ones(group.size, bool), "success": success, "task": task,
+            "group_uid": group + 100 * epoch, "advantage": advantage, "length": rng.uniform(60, 160, group.size)}
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "epoch_0000.json").write_text(json.dumps({"tasks": {"a": {}, "b": {}, "c": {}}}))
+    rows = task_rows(cols, task_names(str(tmp_path), 3))
+    assert [r["task"] for r in rows] == ["a", "b", "c"]
+    assert all(r["auroc_advantage_first"] > 0.9 and r["auroc_advantage_second"] > 0.9 for r in rows[:2])
+    assert rows[2]["auroc_advantage_second"] < 0.1 and rows[2]["auroc_advantage_length_neutral_second"] < 0.1
+    assert task_names(str(tmp_path / "none"), 2) == ["task 0", "task 1"]
+
+
 def test_screen_confidence_summaries_of_the_chunks():
     """The candidate confidences from a record's per-chunk log-probs (nan past the effective horizon)."""
     import numpy as np
