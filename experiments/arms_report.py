@@ -77,19 +77,22 @@ def summarize(runs: dict) -> dict:
     for arm in arms.values():
         lasts = [r["evals"][-1] for r in arm["seeds"].values()]
         firsts = [r["evals"][0] for r in arm["seeds"].values()]
-        arm["base_greedy"] = firsts[0]["greedy"]
-        arm["base_greedy_ci95"] = firsts[0]["greedy_ci95"]
-        arm["base_sampled"] = firsts[0].get("sampled")
+        # each seed's own epoch-0 evaluation is its base: on a GPU the same base and states can differ by a
+        # point or two between runs, so a seed is compared with its own, and the table shows their mean
+        arm["base_greedy_per_seed"] = [e["greedy"] for e in firsts]
+        arm["base_greedy"] = sum(arm["base_greedy_per_seed"]) / len(firsts)
+        arm["base_greedy_ci95_per_seed"] = [e["greedy_ci95"] for e in firsts]
+        sampled = [e.get("sampled") for e in firsts]
+        arm["base_sampled"] = None if None in sampled else sum(sampled) / len(sampled)
         arm["last_epoch"] = [e["epoch"] for e in lasts]
         arm["greedy_mean"] = sum(e["greedy"] for e in lasts) / len(lasts)
         arm["greedy_per_seed"] = [e["greedy"] for e in lasts]
         if all("sampled" in e for e in lasts):
             arm["sampled_mean"] = sum(e["sampled"] for e in lasts) / len(lasts)
             arm["sampled_per_seed"] = [e["sampled"] for e in lasts]
-        hi = arm["base_greedy_ci95"][1]
-        lo = arm["base_greedy_ci95"][0]
-        arm["seeds_above_base_ci"] = sum(e["greedy_ci95"][0] > hi for e in lasts)
-        arm["seeds_below_base_ci"] = sum(e["greedy_ci95"][1] < lo for e in lasts)
+        pairs = list(zip(lasts, arm["base_greedy_ci95_per_seed"]))
+        arm["seeds_above_base_ci"] = sum(e["greedy_ci95"][0] > base[1] for e, base in pairs)
+        arm["seeds_below_base_ci"] = sum(e["greedy_ci95"][1] < base[0] for e, base in pairs)
         arm["n_seeds"] = len(lasts)
     return arms
 
@@ -224,16 +227,16 @@ def paired_markdown(table: dict, reference: str, what: str = "greedy") -> str:
 
 
 def markdown(arms: dict) -> str:
-    lines = ["| arm | suite | reward | seeds | epochs | base greedy | greedy after (mean; per seed) | "
-             "base sampled | sampled after (mean) | seeds with CI above / below the base's |",
+    lines = ["| arm | suite | reward | seeds | epochs | base greedy (mean; per seed) | greedy after (mean; per seed) | "
+             "base sampled (mean) | sampled after (mean) | seeds with CI above / below their base's |",
              "| --- | --- | --- | ---: | --- | ---: | --- | ---: | ---: | --- |"]
     for name, a in sorted(arms.items()):
         per = ", ".join(f"{100 * g:.1f}" for g in a["greedy_per_seed"])
         samp = f"{100 * a['sampled_mean']:.1f}%" if "sampled_mean" in a else "-"
         bs = f"{100 * a['base_sampled']:.1f}%" if a.get("base_sampled") is not None else "-"
+        base = ", ".join(f"{100 * g:.1f}" for g in a["base_greedy_per_seed"])
         lines.append(f"| {name} | {a['suite']} | {a['mode']} | {a['n_seeds']} | {sorted(set(a['last_epoch']))} | "
-                     f"{100 * a['base_greedy']:.1f}% [{100 * a['base_greedy_ci95'][0]:.1f}, "
-                     f"{100 * a['base_greedy_ci95'][1]:.1f}] | {100 * a['greedy_mean']:.1f}% ({per}) | {bs} | {samp} | "
+                     f"{100 * a['base_greedy']:.1f}% ({base}) | {100 * a['greedy_mean']:.1f}% ({per}) | {bs} | {samp} | "
                      f"{a['seeds_above_base_ci']} / {a['seeds_below_base_ci']} of {a['n_seeds']} |")
     return "\n".join(lines)
 

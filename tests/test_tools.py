@@ -222,6 +222,24 @@ def test_arms_report_pairs_arms_episode_by_episode():
     assert counted["pooled"]["diff"] == pytest.approx(0.10) and set(counted["per_seed"]) == {"0", "1"}
 
 
+def test_arms_report_compares_each_seed_with_its_own_base():
+    """Runs of one arm can measure the same base a point or two apart (GPU); a seed whose final interval
+    clears its own base's counts as above, one that clears only another seed's base does not."""
+    from experiments.arms_report import markdown, summarize
+
+    def run(base, base_ci, last, last_ci):
+        evals = [{"epoch": 0, "greedy": base, "greedy_ci95": base_ci, "states": "evaluation"},
+                 {"epoch": 16, "greedy": last, "greedy_ci95": last_ci, "states": "evaluation"}]
+        return {"evals": evals, "curves": {}, "epochs_done": 16, "suite": "spatial", "mode": "x", "base": "b"}
+
+    arms = summarize({"a_s0": run(0.15, [0.10, 0.20], 0.30, [0.25, 0.35]),
+                      "a_s1": run(0.35, [0.30, 0.40], 0.30, [0.25, 0.35])})
+    a = arms["a"]
+    assert a["base_greedy"] == pytest.approx(0.25) and a["base_greedy_per_seed"] == [0.15, 0.35]
+    assert a["seeds_above_base_ci"] == 1 and a["seeds_below_base_ci"] == 0
+    assert "25.0% (15.0, 35.0)" in markdown(arms)
+
+
 @functools.lru_cache(maxsize=None)
 def _jitted_policy(policy_items: tuple):
     """One policy object and one jitted greedy per policy config, so bases sharing a config (the three
