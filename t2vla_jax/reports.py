@@ -50,6 +50,8 @@ def evaluate_and_write(cfg, env, params, tag: str, evaluator, videos: bool = Tru
         sampled = np.asarray(sampler(params, cfg.ttrl.temperature, jax.random.PRNGKey(cfg.seed))[0])
         summary["sampled"] = evaluate.summarize(sampled, names, cfg.eval.inits, env.suite.name)
         summary["sampled"]["temperature"] = cfg.ttrl.temperature
+        if cfg.policy.kind == "flow":  # the flow policy ignores the temperature: its Flow-SDE noise explores
+            summary["sampled"]["noise_level"] = cfg.policy.noise_level
         summary["sampled"]["episodes"] = episode_outcomes(sampled)  # the same noise in every arm of a seed
     summary["eval_s"] = round(time.time() - t0, 2)
     out = os.path.join(cfg.run_dir, "eval")
@@ -60,7 +62,7 @@ def evaluate_and_write(cfg, env, params, tag: str, evaluator, videos: bool = Tru
         f.write(evaluate.markdown_table(summary, f"{tag}: {cfg.policy.kind} policy on {env.suite.name}, greedy, "
                                         f"{cfg.env.states} states") + "\n")
         if "sampled" in summary:
-            f.write("\n" + evaluate.markdown_table(summary["sampled"], f"sampled at T = {cfg.ttrl.temperature:g}") + "\n")
+            f.write("\n" + evaluate.markdown_table(summary["sampled"], sampling_label(summary["sampled"])) + "\n")
     n_videos = cfg.eval.videos if videos else 0
     if n_videos and qpos is not None:
         idx = evaluate.video_episodes(env.n_tasks, cfg.eval.inits, n_videos)
@@ -97,6 +99,14 @@ def write_videos(cfg, env, qpos, first, success, tag, stride: int = 2):
     save_gif(frames, os.path.join(out, f"{tag}.gif"), fps=10)
 
 
+def sampling_label(sampled: dict) -> str:
+    """How a sampled evaluation drew its actions: the discrete policy at its temperature, the flow policy at
+    its Flow-SDE noise level."""
+    if "noise_level" in sampled:
+        return f"sampled at noise level {sampled['noise_level']:g}"
+    return f"sampled at T = {sampled['temperature']:g}"
+
+
 def eval_line(tag, s) -> str:
     """One console line of an evaluation summary: greedy (and sampled) success with counts and CIs."""
     def part(o):
@@ -104,7 +114,7 @@ def eval_line(tag, s) -> str:
 
     line = f"[eval] {tag}, {s.get('states', 'evaluation')} states: greedy {part(s['overall'])}"
     if "sampled" in s:
-        line += f", sampled at T = {s['sampled']['temperature']:g} {part(s['sampled']['overall'])}"
+        line += f", {sampling_label(s['sampled'])} {part(s['sampled']['overall'])}"
     return line + f" in {s['eval_s']:.0f} s"
 
 

@@ -39,6 +39,17 @@ def test_before_after_table_notes_identical_episodes():
     assert "identical" not in moved and "| after | 3 | 50.0% |" in moved
 
 
+def test_the_sampled_line_names_how_each_policy_explores():
+    """The discrete policy samples at its temperature; the flow policy ignores it and explores by its
+    Flow-SDE noise, so its line names the noise level, not a temperature it never used."""
+    o = {"rate": 0.5, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9]}
+    discrete = {"overall": o, "states": "selection", "eval_s": 3.0, "sampled": {"overall": o, "temperature": 1.0}}
+    flow = dict(discrete, sampled={"overall": o, "temperature": 1.0, "noise_level": 0.5})
+    assert "sampled at T = 1 50.0%" in reports.eval_line("epoch 2", discrete)
+    line = reports.eval_line("epoch 2", flow)
+    assert "sampled at noise level 0.5 50.0%" in line and "T =" not in line
+
+
 # -------------------------------------------------------------------------------------------------
 # A real run loop (ttrl_loop.run_ttrl) and a real jitted epoch (ttrl.Trainer._epoch: update, optimiser, the
 # finite flag) around stub rollout and scoring phases and a stub policy: no MJX, compiles in seconds.
