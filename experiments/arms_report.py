@@ -16,8 +16,8 @@ with a paired bootstrap 95% interval (seeds resampled, then episodes within each
 both arms). Pairing cancels the states' difficulty; resampling seeds keeps the spread between seeds. A run whose
 evaluation files hold no per-episode outcomes (written before they were recorded) shows "-". The same
 tables for the sampled success follow (each evaluation samples with the run's seed as its key, so the arms of
-one seed draw the same noise and their sampled episodes pair too), and the sampled difference from the counts
-alone (unpaired, for evaluations written before the sampled episodes were recorded).
+one seed draw the same noise and their sampled episodes pair too), and the greedy and sampled differences from
+the counts alone (unpaired, for evaluations written before their episodes were recorded).
 """
 
 from __future__ import annotations
@@ -111,21 +111,22 @@ def _final_outcomes(run: dict, key: str = "outcomes"):
     return _outcomes(last, key) if last["epoch"] > 0 else None
 
 
-def _counted_outcomes(evaluation: dict):
-    """The sampled success of an evaluation as a vector of its count of ones (the order unknown): what an
-    unpaired comparison can use where the episodes were not recorded."""
+def _counted_outcomes(evaluation: dict, which: str = "sampled"):
+    """The greedy or sampled success of an evaluation as a vector of its count of ones (the order unknown):
+    what an unpaired comparison can use where the episodes were not recorded."""
     import numpy as np
 
-    if evaluation.get("sampled") is None:
+    if evaluation.get(which) is None:
         return None
     n = evaluation["episodes"]
-    k = int(round(evaluation["sampled"] * n))
+    k = int(round(evaluation[which] * n))
     return np.concatenate([np.ones(k), np.zeros(n - k)])
 
 
-def unpaired_sampled(arms: dict, reference: str) -> dict:
-    """Per arm: its sampled success after training minus ``reference``'s, per common seed and pooled, from
-    the counts alone (``unpaired_difference``), for evaluations that did not record their sampled episodes."""
+def unpaired_sampled(arms: dict, reference: str, which: str = "sampled") -> dict:
+    """Per arm: its sampled (``which="greedy"``: greedy) success after training minus ``reference``'s, per
+    common seed and pooled, from the counts alone (``unpaired_difference``), for evaluations that did not
+    record their episodes."""
     ref = arms[reference]["seeds"]
     out = {}
     for name, arm in sorted(arms.items()):
@@ -136,7 +137,7 @@ def unpaired_sampled(arms: dict, reference: str) -> dict:
             other = ref.get(seed)
             if other is None or run["evals"][-1]["epoch"] == 0 or other["evals"][-1]["epoch"] == 0:
                 continue
-            a, b = _counted_outcomes(run["evals"][-1]), _counted_outcomes(other["evals"][-1])
+            a, b = _counted_outcomes(run["evals"][-1], which), _counted_outcomes(other["evals"][-1], which)
             if a is not None and b is not None:
                 pairs[seed] = (a, b)
         out[name] = ({"per_seed": {str(s): unpaired_difference([p]) for s, p in sorted(pairs.items(), key=str)},
@@ -289,7 +290,7 @@ def main(argv=None) -> int:
         return 2
     arms = summarize(runs)
     print(markdown(arms))
-    table = sampled = unpaired = None
+    table = sampled = unpaired = unpaired_greedy = None
     if args.paired_against:
         table = paired(arms, args.paired_against)
         sampled = paired(arms, args.paired_against, "sampled_outcomes")
@@ -297,15 +298,16 @@ def main(argv=None) -> int:
             print()
             print(paired_markdown(t, args.paired_against, what))
         unpaired = unpaired_sampled(arms, args.paired_against)
-        print(f"\n| arm | sampled minus {args.paired_against}, from the counts (unpaired), mean over seeds [95% CI] (per seed) |"
-              "\n| --- | --- |")
+        unpaired_greedy = unpaired_sampled(arms, args.paired_against, "greedy")
+        print(f"\n| arm | greedy minus {args.paired_against}, from the counts (unpaired), mean over seeds [95% CI] "
+              f"(per seed) | sampled, the same |\n| --- | --- | --- |")
         for name, entry in unpaired.items():
-            print(f"| {name} | {_cell(entry)} |")
+            print(f"| {name} | {_cell(unpaired_greedy[name])} | {_cell(entry)} |")
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump({"arms": {k: {kk: vv for kk, vv in v.items() if kk != "seeds"} for k, v in arms.items()},
                        "runs": runs, "paired": table, "paired_sampled": sampled,
-                       "unpaired_sampled": unpaired,
+                       "unpaired_sampled": unpaired, "unpaired_greedy": unpaired_greedy,
                        "paired_against": args.paired_against}, f, indent=1)
     if args.figure_dir:
         os.makedirs(args.figure_dir, exist_ok=True)

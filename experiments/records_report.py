@@ -8,7 +8,8 @@ with the within-group r of the advantage and of success with it (an advantage th
 rollouts once shortness no longer predicts success teaches the policy to stop early), and the AUROC of the
 advantage once its within-group dependence on length is removed (``signal_stats.length_neutral``). A second
 table splits the same by task, over the first and the second half of the epochs: a reward that ranks well
-overall can still favour a failing mode on one task, where greedy success then collapses.
+overall can still favour a failing mode on one task, where greedy success then collapses. A first table
+puts every run in one line (the same statistics' means over the first and the second half of the epochs).
 
     python -m experiments.records_report RUN_DIR [RUN_DIR ...] [--out-json FILE] [--figure FILE]
 
@@ -95,6 +96,37 @@ def task_rows(cols: dict, names: list[str]) -> list[dict]:
     return rows
 
 
+SUMMARY_KEYS = ("auroc_confidence", "auroc_advantage", "auroc_advantage_length_neutral", "top1_lift_confidence",
+                "r_within_confidence")
+
+
+def summary_row(rows: list[dict]) -> dict:
+    """One run in one line: rollout success and length in its first and last epoch, and each signal
+    statistic's mean over the first and the second half of its epochs (epochs where a statistic is
+    undefined, e.g. no group with both outcomes, are left out of its mean)."""
+    half = (len(rows) + 1) // 2
+    out = {"epochs": len(rows), "success_first": rows[0]["success"], "success_last": rows[-1]["success"],
+           "length_first": rows[0]["length"], "length_last": rows[-1]["length"]}
+    for k in SUMMARY_KEYS:
+        for part, sel in (("first", rows[:half]), ("second", rows[half:])):
+            vals = [r[k] for r in sel if r[k] is not None and np.isfinite(r[k])]
+            out[f"{k}_{part}"] = float(np.mean(vals)) if vals else None
+    return out
+
+
+def summary_table(summaries: dict) -> str:
+    out = ["### Every run, first half of the epochs -> second half", "",
+           "| run | epochs | rollout success, first -> last epoch | AUROC confidence | AUROC advantage "
+           "| AUROC advantage, length-neutral | top-1 lift (points) | r within, confidence | length, first -> last |",
+           "| --- | ---: | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in summaries.items():
+        cells = [f"{_fmt(r[k + '_first'], k.startswith('top1'))} -> {_fmt(r[k + '_second'], k.startswith('top1'))}"
+                 for k in SUMMARY_KEYS]
+        out.append(f"| {name} | {r['epochs']} | {100 * r['success_first']:.1f}% -> {100 * r['success_last']:.1f}% | "
+                   + " | ".join(cells) + f" | {r['length_first']:.0f} -> {r['length_last']:.0f} |")
+    return "\n".join(out)
+
+
 def task_table(name: str, rows: list[dict]) -> str:
     out = [f"#### {name}, by task (first half of the epochs -> second half)", "",
            "| task | rollout success | AUROC advantage | AUROC advantage, length-neutral (second half) |",
@@ -165,6 +197,8 @@ def main(argv=None) -> int:
             return 2
         runs[name] = epoch_rows(cols)
         by_task[name] = task_rows(cols, task_names(d, int(cols["task"].max()) + 1))
+    summaries = {name: summary_row(rows) for name, rows in runs.items()}
+    print(summary_table(summaries) + "\n")
     for name, rows in runs.items():
         print(table(name, rows) + "\n")
         print(task_table(name, by_task[name]) + "\n")
@@ -174,6 +208,7 @@ def main(argv=None) -> int:
                     for r in rows]
         out = {n: clean(rows) for n, rows in runs.items()}
         out["by_task"] = {n: clean(rows) for n, rows in by_task.items()}
+        out["summary"] = summaries
         with open(args.out_json, "w") as f:
             json.dump(out, f, indent=1)
     if args.figure:

@@ -220,6 +220,9 @@ def test_arms_report_pairs_arms_episode_by_episode():
             r["evals"][-1].update(sampled=rate, episodes=100)
     counted = unpaired_sampled(arms, "ref")["arm"]
     assert counted["pooled"]["diff"] == pytest.approx(0.10) and set(counted["per_seed"]) == {"0", "1"}
+    # the greedy counts the same way: the difference of the two greedy rates
+    greedy = unpaired_sampled(arms, "ref", "greedy")["arm"]["pooled"]
+    assert greedy["diff"] == pytest.approx(arm_last.mean() - ref_last.mean()) and greedy["unpaired"]
 
 
 def test_arms_report_compares_each_seed_with_its_own_base():
@@ -615,6 +618,22 @@ def test_records_report_separates_length_from_the_rest_of_the_advantage():
     cols["length"] = rng.uniform(60, 160, group.size)
     cols["advantage"] = success - 0.01 * cols["length"]
     assert epoch_rows(cols)[0]["auroc_advantage_length_neutral"] > 0.9
+
+
+def test_records_report_summary_averages_each_half_and_skips_undefined_epochs():
+    from experiments.records_report import summary_row, summary_table
+
+    def row(epoch, auroc, success):
+        return {"epoch": epoch, "success": success, "length": 100.0 - epoch, "auroc_confidence": auroc,
+                "auroc_advantage": auroc, "auroc_advantage_length_neutral": None, "top1_lift_confidence": 0.1,
+                "r_within_confidence": float("nan")}
+
+    rows = [row(1, 0.5, 0.2), row(2, 0.7, 0.3), row(3, float("nan"), 0.3), row(4, 0.9, 0.4)]
+    s = summary_row(rows)
+    assert s["auroc_advantage_first"] == pytest.approx(0.6) and s["auroc_advantage_second"] == pytest.approx(0.9)
+    assert s["auroc_advantage_length_neutral_first"] is None and s["r_within_confidence_second"] is None
+    assert (s["success_first"], s["success_last"], s["length_last"]) == (0.2, 0.4, 96.0)
+    assert "| r | 4 | 20.0% -> 40.0% | 0.60 -> 0.90 |" in summary_table({"r": s})
 
 
 def test_records_report_by_task_finds_the_task_whose_advantage_favours_failure(tmp_path):
