@@ -123,8 +123,8 @@ def _counted_outcomes(evaluation: dict, which: str = "sampled"):
     return np.concatenate([np.ones(k), np.zeros(n - k)])
 
 
-def unpaired_sampled(arms: dict, reference: str, which: str = "sampled") -> dict:
-    """Per arm: its sampled (``which="greedy"``: greedy) success after training minus ``reference``'s, per
+def unpaired_from_counts(arms: dict, reference: str, which: str = "sampled") -> dict:
+    """Per arm: its ``which`` ("sampled" or "greedy") success after training minus ``reference``'s, per
     common seed and pooled, from the counts alone (``unpaired_difference``), for evaluations that did not
     record their episodes."""
     ref = arms[reference]["seeds"]
@@ -297,8 +297,8 @@ def main(argv=None) -> int:
         for what, t in (("greedy", table), ("sampled", sampled)):
             print()
             print(paired_markdown(t, args.paired_against, what))
-        unpaired = unpaired_sampled(arms, args.paired_against)
-        unpaired_greedy = unpaired_sampled(arms, args.paired_against, "greedy")
+        unpaired = unpaired_from_counts(arms, args.paired_against)
+        unpaired_greedy = unpaired_from_counts(arms, args.paired_against, "greedy")
         print(f"\n| arm | greedy minus {args.paired_against}, from the counts (unpaired), mean over seeds [95% CI] "
               f"(per seed) | sampled, the same |\n| --- | --- | --- |")
         for name, entry in unpaired.items():

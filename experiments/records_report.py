@@ -104,7 +104,7 @@ def summary_row(rows: list[dict]) -> dict:
     """One run in one line: rollout success and length in its first and last epoch, and each signal
     statistic's mean over the first and the second half of its epochs (epochs where a statistic is
     undefined, e.g. no group with both outcomes, are left out of its mean)."""
-    half = (len(rows) + 1) // 2
+    half = max(1, len(rows) // 2)  # the split task_rows uses, so the report's tables share their halves
     out = {"epochs": len(rows), "success_first": rows[0]["success"], "success_last": rows[-1]["success"],
            "length_first": rows[0]["length"], "length_last": rows[-1]["length"]}
     for k in SUMMARY_KEYS:

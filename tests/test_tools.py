@@ -172,7 +172,7 @@ def test_compare_runs_plots_and_tabulates(tmp_path):
 def test_arms_report_pairs_arms_episode_by_episode():
     import numpy as np
 
-    from experiments.arms_report import paired, paired_difference, summarize, unpaired_difference, unpaired_sampled
+    from experiments.arms_report import paired, paired_difference, summarize, unpaired_difference, unpaired_from_counts
 
     rng = np.random.default_rng(0)
     base = rng.random(100) < 0.3
@@ -218,10 +218,10 @@ def test_arms_report_pairs_arms_episode_by_episode():
     for name, rate in (("arm", 0.5), ("ref", 0.4)):
         for r in arms[name]["seeds"].values():
             r["evals"][-1].update(sampled=rate, episodes=100)
-    counted = unpaired_sampled(arms, "ref")["arm"]
+    counted = unpaired_from_counts(arms, "ref")["arm"]
     assert counted["pooled"]["diff"] == pytest.approx(0.10) and set(counted["per_seed"]) == {"0", "1"}
     # the greedy counts the same way: the difference of the two greedy rates
-    greedy = unpaired_sampled(arms, "ref", "greedy")["arm"]["pooled"]
+    greedy = unpaired_from_counts(arms, "ref", "greedy")["arm"]["pooled"]
     assert greedy["diff"] == pytest.approx(arm_last.mean() - ref_last.mean()) and greedy["unpaired"]
 
 
