@@ -680,3 +680,28 @@ def test_screen_confidence_summaries_of_the_chunks():
             "chunk_logp": np.concatenate([lp, lp])}
     rep = screen(cols)
     assert rep["rollouts"] == 4 and rep["scores"]["mean"]["auroc"] == 0.0 and rep["scores"]["min"]["auroc"] == 1.0
+
+
+def test_score_alternatives_top_k_and_the_r_each_score_reaches():
+    """The top-k indicator marks each group's k highest scores; a score that is success itself reaches r = 1,
+    its negation -1, and halves split the epochs."""
+    import numpy as np
+
+    from experiments.score_alternatives import run_table, top_k_indicator
+
+    group = np.repeat(np.arange(2), 4)
+    score = np.array([0.1, 0.9, 0.5, 0.3, 2.0, 1.0, 3.0, 0.0])
+    np.testing.assert_array_equal(top_k_indicator(score, group, 2), [0, 1, 1, 0, 1, 0, 1, 0])
+    rng = np.random.default_rng(0)
+    n, epochs = 64, 4
+    g = np.tile(np.repeat(np.arange(8), 8), epochs)
+    success = rng.random(n * epochs) < 0.5
+    cols = {"epoch": np.repeat(np.arange(1, epochs + 1), n), "valid": np.ones(n * epochs, bool), "group": g,
+            "success": success, "confidence": success + rng.normal(0, 0.01, n * epochs),
+            "advantage": -success.astype(float), "length": rng.uniform(60, 160, n * epochs),
+            "r_local": rng.random(n * epochs), "r_global": np.full(n * epochs, -np.inf),
+            "chunk_logp": rng.normal(-1, 0.1, (n * epochs, 20))}
+    out = run_table(cols)
+    assert set(out) == {"first", "second"}
+    assert out["first"]["confidence"] > 0.99 and out["second"]["advantage"] == pytest.approx(-1.0)
+    assert abs(out["first"]["r_global"] or 0.0) < 1e-9  # an empty pool scores every rollout alike

@@ -1,0 +1,105 @@
+"""Would another score computed from the same rollouts point closer to success than the trainer's advantage?
+From per-rollout records (``ttrl.record_rollouts=true``), the within-group Pearson r with success of the
+advantage and of scores a self-reward could use instead, all computed without success: the confidence, its
+top-k indicator within the group (k = 1, 2, 4: a pseudo-label "this rollout is among the group's k most
+confident"), the similarity rewards to the local expert and to the pool, the negated effective length, the
+confidence of the first five chunks and of the least confident chunk (``screen_confidence.scores``), and the confidence and the advantage with their
+within-group dependence on length removed. The r is the one the gain over the random control scales with
+(docs/RESULTS.md, "T²VLA at the GPU size on the 1-shot bases"); it is computed per epoch over the groups with
+both outcomes and averaged over the first and the second half of the epochs. Success is read to report only.
+
+    python -m experiments.score_alternatives RUN_DIR [RUN_DIR ...] [--out-json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from experiments import screen_confidence
+from t2vla_jax import runlog, signal_stats
+
+TOP_K = (1, 2, 4)
+
+
+def top_k_indicator(score, group, k: int):
+    """1.0 for the ``k`` highest-scoring rollouts of each group (ties broken by order), else 0.0."""
+    score = np.asarray(score, float)
+    out = np.zeros_like(score)
+    for g in np.unique(group):
+        idx = np.flatnonzero(group == g)
+        out[idx[np.argsort(-score[idx], kind="stable")[:k]]] = 1.0
+    return out
+
+
+def candidate_scores(cols: dict) -> dict:
+    """Every candidate for one epoch's valid rollouts (arrays of equal length, ``group`` the group id)."""
+    g, conf, length = cols["group"], cols["confidence"], cols["length"].astype(float)
+    chunk_scores = screen_confidence.scores(cols["chunk_logp"])
+    scores = {"advantage": cols["advantage"], "confidence": conf}
+    scores.update({f"top{k}_confidence": top_k_indicator(conf, g, k) for k in TOP_K})
+    scores.update({"r_local": cols["r_local"], "r_global": np.where(np.isfinite(cols["r_global"]),
+                                                                   cols["r_global"], 0.0),
+                   "shorter": -length,
+                   "confidence_first5": chunk_scores["first_5"], "confidence_min_chunk": chunk_scores["min"],
+                   "confidence_length_neutral": signal_stats.length_neutral(conf, length, g),
+                   "advantage_length_neutral": signal_stats.length_neutral(cols["advantage"], length, g)})
+    return scores
+
+
+def run_table(cols: dict) -> dict:
+    """{half: {score: mean within-group r over the half's epochs}} with half in ("first", "second")."""
+    epochs = np.unique(cols["epoch"])
+    halves = {"first": epochs[: len(epochs) // 2], "second": epochs[len(epochs) // 2:]}
+    valid = cols["valid"].astype(bool)
+    out = {}
+    for half, eps in halves.items():
+        per = {}
+        for ep in eps:
+            m = (cols["epoch"] == ep) & valid
+            sub = {k: v[m] for k, v in cols.items()}
+            s = sub["success"].astype(float)
+            for name, x in candidate_scores(sub).items():
+                per.setdefault(name, []).append(signal_stats.within_group_r(x, s, sub["group"]))
+        out[half] = {k: (float(np.nanmean(v)) if np.isfinite(v).any() else None) for k, v in per.items()}
+    return out
+
+
+def table(results: dict) -> str:
+    names = list(next(iter(results.values()))["first"])
+    lines = ["| run | half | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
+    for run, halves in results.items():
+        for half, row in halves.items():
+            cells = ["-" if row[n] is None else f"{row[n]:+.2f}" for n in names]
+            lines.append(f"| {run} | {half} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.score_alternatives", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run folders with rollouts/epoch_*.npz")
+    p.add_argument("--out-json", default=None)
+    args = p.parse_args(argv)
+    results = {}
+    for d in args.runs:
+        try:
+            cols = runlog.read_rollouts(d)
+        except FileNotFoundError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        results[os.path.basename(os.path.normpath(d))] = run_table(cols)
+    print("Within-group r with success (mean over each half's epochs; groups with both outcomes)\n")
+    print(table(results))
+    if args.out_json:
+        with open(args.out_json, "w") as f:
+            json.dump(results, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
