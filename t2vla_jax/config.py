@@ -145,6 +145,10 @@ class TTRLConfig:
     init_source: str = "eval"  # groups start from the tasks' fixed states (env.states), or sampled ones
     lr: float = 1e-4  # Adam learning rate of the update
     schedule: str = "constant"  # constant or cosine
+    # epochs over which the learning rate rises linearly from 0 (then the schedule). Adam's first steps are
+    # sign-like, a full lr per parameter whatever the gradient's signal: without a warmup the first epoch's
+    # update moves the policy 5-20x as far as later ones (approx. KL), for random rewards too
+    warmup_epochs: int = 0
     weight_decay: float = 0.0  # AdamW weight decay
     clip_low: float = 0.2  # PPO ratio clip below: 1 - clip_low
     clip_high: float = 0.28  # PPO ratio clip above: 1 + clip_high (asymmetric, DAPO)
@@ -460,6 +464,7 @@ def validate(cfg: Config) -> Config:
     _choice("ttrl.init_source", t.init_source, INIT_SOURCES)
     _float("ttrl.lr", t.lr, 0)
     _choice("ttrl.schedule", t.schedule, SCHEDULES)
+    _int("ttrl.warmup_epochs", t.warmup_epochs, 0, t.epochs)
     _float("ttrl.weight_decay", t.weight_decay, 0)
     _float("ttrl.clip_low", t.clip_low, 0, 1)
     _float("ttrl.clip_high", t.clip_high, 0)

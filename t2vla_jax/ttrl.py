@@ -56,10 +56,14 @@ def scoring_config(cfg) -> ScoringConfig:
 
 
 def make_optimizer(t, total_updates: int):
+    """Grad-norm clip, then AdamW at ``t.lr`` under ``t.schedule``, after ``t.warmup_epochs`` of linear
+    warmup from 0 (counted in optimizer steps: epochs x update_epochs x minibatches)."""
+    warmup = t.warmup_epochs * t.update_epochs * t.minibatches
     if t.schedule == "cosine":
-        lr = optax.cosine_decay_schedule(t.lr, max(total_updates, 1))
+        lr = (optax.warmup_cosine_decay_schedule(0.0, t.lr, warmup, max(total_updates, warmup + 1)) if warmup
+              else optax.cosine_decay_schedule(t.lr, max(total_updates, 1)))
     else:
-        lr = t.lr
+        lr = optax.linear_schedule(0.0, t.lr, warmup) if warmup else t.lr
     return optax.chain(optax.clip_by_global_norm(t.grad_clip), optax.adamw(lr, weight_decay=t.weight_decay))
 
 

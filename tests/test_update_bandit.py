@@ -159,3 +159,37 @@ def test_kl_loss_pulls_the_policy_back_to_the_sft_policy(env, kind):
     assert "kl_loss" not in diag0
     assert all(np.array_equal(np.asarray(x), np.asarray(y))
                for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(moved)))
+
+
+def test_warmup_shrinks_the_first_updates_on_pure_noise():
+    """``ttrl.warmup_epochs`` in the trainer's optimizer: Adam's first steps move every parameter by about a
+    full lr whatever the gradient's signal, so on gradients that are pure noise the first epochs go far; with
+    the learning rate warmed up from 0 they move much less, and once warm the steps are the same size (a
+    warmup that is not applied, or one counted in the wrong unit, fails)."""
+    import optax
+
+    def distances(warmup_epochs, steps):
+        cfg = load_config(None, ["ttrl.lr=1e-3", "ttrl.minibatches=2", "ttrl.update_epochs=1", "ttrl.epochs=10",
+                                 f"ttrl.warmup_epochs={warmup_epochs}"])
+        opt = ttrl.make_optimizer(cfg.ttrl, 20)
+        params = jnp.zeros(1000)
+        state, out = opt.init(params), []
+        for i in range(steps):
+            noise = jax.random.normal(jax.random.PRNGKey(i), (1000,))  # a gradient independent of everything
+            upd, state = opt.update(noise, state, params)
+            new = optax.apply_updates(params, upd)
+            out.append(float(jnp.linalg.norm(new - params)))
+            params = new
+        return np.asarray(out)
+
+    none, warm = distances(0, 12), distances(4, 12)  # 4 epochs x 2 minibatches = 8 warmup steps
+    assert none[0] > 2 * none[-1]  # the first, sign-like step is the largest on noise
+    assert warm[0] == 0.0 and sum(warm[:4]) < 0.25 * sum(none[:4])
+    np.testing.assert_allclose(warm[9:], none[9:], rtol=0.05)  # warm: the same optimizer
+
+
+def test_warmup_epochs_is_checked_against_the_run_length():
+    from t2vla_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"ttrl.warmup_epochs must be an integer in \[0, 5\], got 6"):
+        load_config(None, ["ttrl.epochs=5", "ttrl.warmup_epochs=6"])
