@@ -6,9 +6,13 @@ confident"), the similarity rewards to the local expert and to the pool, the neg
 confidence of the first five chunks and of the least confident chunk (``screen_confidence.scores``), and the confidence and the advantage with their
 within-group dependence on length removed. The r is the one the gain over the random control scales with
 (docs/RESULTS.md, "T²VLA at the GPU size on the 1-shot bases"); it is computed per epoch over the groups with
-both outcomes and averaged over the first and the second half of the epochs. Success is read to report only.
+both outcomes and averaged over the first and the second half of the epochs. ``--metric auroc`` reports the
+within-group AUROC instead, ``--task`` keeps one task's rollouts (its index in the run's ``env.tasks``) and
+``--per-epoch`` gives every epoch its own row, to follow how a score's ranking of one task changes as the run
+trains. Success is read to report only.
 
-    python -m experiments.score_alternatives RUN_DIR [RUN_DIR ...] [--out-json FILE]
+    python -m experiments.score_alternatives RUN_DIR [RUN_DIR ...] [--metric r|auroc] [--task I] [--per-epoch]
+        [--out-json FILE]
 """
 
 from __future__ import annotations
@@ -51,27 +55,40 @@ def candidate_scores(cols: dict) -> dict:
     return scores
 
 
-def run_table(cols: dict) -> dict:
-    """{half: {score: mean within-group r over the half's epochs}} with half in ("first", "second")."""
+METRICS = {"r": lambda x, s, g: signal_stats.within_group_r(x, s.astype(float), g),
+           "auroc": lambda x, s, g: signal_stats.within_group_auroc(x, s.astype(bool), g)}
+
+
+def run_table(cols: dict, metric: str = "r", task: int | None = None, per_epoch: bool = False) -> dict:
+    """{row: {score: mean within-group ``metric`` over the row's epochs}}; the rows are the first and the
+    second half of the epochs, or (``per_epoch``) each epoch; ``task`` keeps that task's rollouts only."""
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {list(METRICS)}, got {metric!r}")
     epochs = np.unique(cols["epoch"])
-    halves = {"first": epochs[: len(epochs) // 2], "second": epochs[len(epochs) // 2:]}
+    if per_epoch:
+        halves = {f"epoch {int(ep)}": [ep] for ep in epochs}
+    else:
+        halves = {"first": epochs[: len(epochs) // 2], "second": epochs[len(epochs) // 2:]}
     valid = cols["valid"].astype(bool)
+    if task is not None:
+        if not np.any(cols["task"] == task):
+            raise ValueError(f"task {task} has no rollouts in these records (tasks: {np.unique(cols['task']).tolist()})")
+        valid = valid & (cols["task"] == task)
     out = {}
     for half, eps in halves.items():
         per = {}
         for ep in eps:
             m = (cols["epoch"] == ep) & valid
             sub = {k: v[m] for k, v in cols.items()}
-            s = sub["success"].astype(float)
             for name, x in candidate_scores(sub).items():
-                per.setdefault(name, []).append(signal_stats.within_group_r(x, s, sub["group"]))
+                per.setdefault(name, []).append(METRICS[metric](x, sub["success"], sub["group"]))
         out[half] = {k: (float(np.nanmean(v)) if np.isfinite(v).any() else None) for k, v in per.items()}
     return out
 
 
 def table(results: dict) -> str:
-    names = list(next(iter(results.values()))["first"])
-    lines = ["| run | half | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
+    names = list(next(iter(next(iter(results.values())).values())))
+    lines = ["| run | epochs | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
     for run, halves in results.items():
         for half, row in halves.items():
             cells = ["-" if row[n] is None else f"{row[n]:+.2f}" for n in names]
@@ -83,6 +100,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.score_alternatives", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run folders with rollouts/epoch_*.npz")
+    p.add_argument("--metric", choices=sorted(METRICS), default="r", help="within-group r (default) or AUROC")
+    p.add_argument("--task", type=int, default=None, help="only this task's rollouts (index in env.tasks)")
+    p.add_argument("--per-epoch", action="store_true", help="one row per epoch instead of two halves")
     p.add_argument("--out-json", default=None)
     args = p.parse_args(argv)
     results = {}
@@ -92,8 +112,15 @@ def main(argv=None) -> int:
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        results[os.path.basename(os.path.normpath(d))] = run_table(cols)
-    print("Within-group r with success (mean over each half's epochs; groups with both outcomes)\n")
+        try:
+            results[os.path.basename(os.path.normpath(d))] = run_table(cols, args.metric, args.task, args.per_epoch)
+        except ValueError as e:
+            print(f"error: {d}: {e}", file=sys.stderr)
+            return 2
+    what = {"r": "r", "auroc": "AUROC"}[args.metric]
+    rows = "each epoch" if args.per_epoch else "mean over each half's epochs"
+    only = "" if args.task is None else f"; task {args.task} only"
+    print(f"Within-group {what} with success ({rows}; groups with both outcomes{only})\n")
     print(table(results))
     if args.out_json:
         with open(args.out_json, "w") as f:

@@ -705,3 +705,14 @@ def test_score_alternatives_top_k_and_the_r_each_score_reaches():
     assert set(out) == {"first", "second"}
     assert out["first"]["confidence"] > 0.99 and out["second"]["advantage"] == pytest.approx(-1.0)
     assert abs(out["first"]["r_global"] or 0.0) < 1e-9  # an empty pool scores every rollout alike
+    # per epoch and one task: on task 1 the confidence is success's negation, on task 0 success itself
+    cols["task"] = np.tile(np.repeat(np.arange(2), 32), epochs)
+    cols["confidence"] = np.where(cols["task"] == 1, -1.0, 1.0) * success + rng.normal(0, 0.01, n * epochs)
+    out = run_table(cols, metric="auroc", task=1, per_epoch=True)
+    assert list(out) == [f"epoch {e}" for e in range(1, epochs + 1)]
+    assert all(row["confidence"] == 0.0 for row in out.values())
+    assert run_table(cols, metric="auroc", task=0)["first"]["confidence"] == 1.0
+    with pytest.raises(ValueError, match="task 5 has no rollouts"):
+        run_table(cols, task=5)
+    with pytest.raises(ValueError, match="metric must be one of"):
+        run_table(cols, metric="tau")
