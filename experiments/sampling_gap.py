@@ -77,7 +77,7 @@ def main(argv=None):
     params = checkpoint.load_policy(args.base, checkpoint.params_like(policy, spec))
     stats = ActionStats.from_json(meta["action_stats"])
     if args.checkpoint:
-        params = _checkpoint_params(args.checkpoint, env, policy, stats, params)
+        params = checkpoint_params(args.checkpoint, env, policy, stats, params)
     kw = dict(n_inits=args.inits, max_steps=args.max_steps, states=args.states)
     rows = []
 
@@ -122,7 +122,7 @@ def main(argv=None):
     return result
 
 
-def _checkpoint_params(spec: str, env, policy, stats, base_params):
+def checkpoint_params(spec: str, env, policy, stats, base_params):
     """The policy parameters of a run's TrainState checkpoint ``RUN_DIR:EPOCH`` (restored into a state
     built from the run's own config.yaml and the base it started from)."""
     import os

@@ -86,6 +86,27 @@ def run_table(cols: dict, metric: str = "r", task: int | None = None, per_epoch:
     return out
 
 
+def failure_groups(cols: dict, task: int | None = None) -> dict:
+    """{epoch: row} of what the advantage does where no rollout of a group succeeds: the groups (of
+    ``task``, or all), how many are all failures, and over those the within-group r of the advantage with the
+    effective length. The oracle gives such a group no advantage; a self-reward still ranks its rollouts,
+    and a negative r means it pushes the policy toward its shorter failures."""
+    valid = cols["valid"].astype(bool) if task is None else cols["valid"].astype(bool) & (cols["task"] == task)
+    out = {}
+    for ep in np.unique(cols["epoch"]):
+        m = (cols["epoch"] == ep) & valid
+        g, s = cols["group"][m], cols["success"][m].astype(bool)
+        ids = np.unique(g)
+        failed = [i for i in ids if not s[g == i].any()]
+        f = np.isin(g, failed)
+        r = (signal_stats.within_group_corr(cols["advantage"][m][f], cols["length"][m][f].astype(float), g[f])
+             if failed else float("nan"))
+        out[f"epoch {int(ep)}"] = {"groups": int(ids.size), "all_failure_groups": len(failed),
+                                   "success": float(s.mean()) if s.size else None,
+                                   "r_advantage_length_all_failure": None if not np.isfinite(r) else float(r)}
+    return out
+
+
 def table(results: dict) -> str:
     names = list(next(iter(next(iter(results.values())).values())))
     lines = ["| run | epochs | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
@@ -103,6 +124,9 @@ def main(argv=None) -> int:
     p.add_argument("--metric", choices=sorted(METRICS), default="r", help="within-group r (default) or AUROC")
     p.add_argument("--task", type=int, default=None, help="only this task's rollouts (index in env.tasks)")
     p.add_argument("--per-epoch", action="store_true", help="one row per epoch instead of two halves")
+    p.add_argument("--failure-groups", action="store_true",
+                   help="also tabulate, per epoch, the groups with no success and how the advantage ranks "
+                        "their rollouts by length")
     p.add_argument("--out-json", default=None)
     args = p.parse_args(argv)
     results = {}
@@ -122,6 +146,19 @@ def main(argv=None) -> int:
     only = "" if args.task is None else f"; task {args.task} only"
     print(f"Within-group {what} with success ({rows}; groups with both outcomes{only})\n")
     print(table(results))
+    if args.failure_groups:
+        print("\nGroups with no success, per epoch: groups / all-failure groups / success rate / within-group r "
+              f"of the advantage with the effective length over the all-failure groups{only}\n")
+        print("| run | epoch | groups | all-failure groups | success | r(advantage, length) |")
+        print("| --- | --- | ---: | ---: | ---: | ---: |")
+        for d in args.runs:
+            name = os.path.basename(os.path.normpath(d))
+            rows = failure_groups(runlog.read_rollouts(d), args.task)
+            results[name]["failure_groups"] = rows
+            for ep, row in rows.items():
+                r = row["r_advantage_length_all_failure"]
+                print(f"| {name} | {ep} | {row['groups']} | {row['all_failure_groups']} | "
+                      f"{100 * (row['success'] or 0):.0f}% | {'-' if r is None else f'{r:+.2f}'} |")
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump(results, f, indent=1)

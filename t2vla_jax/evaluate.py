@@ -39,7 +39,8 @@ def video_episodes(n_tasks: int, n_inits: int, n_videos: int) -> list[int]:
 
 
 def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = None, n_videos: int = 0,
-                   sample: bool = False, execute: int | None = None, states: str = "evaluation"):
+                   sample: bool = False, execute: int | None = None, states: str = "evaluation",
+                   film: list[int] | None = None):
     """A jitted ``evaluate(params) -> (success (n_tasks * n_inits,) bool, first_step, qpos of the video
     episodes or None)``; episodes are ordered task-major (task t, init i at t * n_inits + i). ``stats`` is
     the program's argument, not a constant in it: ``evaluate.stats = other`` (same ``varies``) reuses the
@@ -52,26 +53,31 @@ def make_evaluator(env, policy, stats, *, n_inits: int, max_steps: int | None = 
     ``sample=True`` evaluates the sampling policy instead of the greedy one: ``evaluate(params,
     temperature, key)`` (one compile serves every temperature; the flow policy samples at its noise level).
     ``execute`` runs only the first actions of each chunk before re-planning (``rollout``; default: the
-    policy's own rule, ``policy.executed``); the episode keeps its horizon in environment steps."""
+    policy's own rule, ``policy.executed``); the episode keeps its horizon in environment steps.
+
+    ``film`` names the episodes whose joint positions are returned (default: ``video_episodes``)."""
     chunk = executed_actions(policy) if execute is None else check_execute(execute, policy.horizon)
     n_chunks = n_chunks_for(env, chunk, max_steps)
     n_tasks = env.n_tasks
     tasks = jnp.repeat(jnp.arange(n_tasks, dtype=jnp.int32), n_inits)
     inits = jnp.tile(jnp.arange(n_inits, dtype=jnp.int32), n_tasks)
-    video_idx = jnp.asarray(video_episodes(n_tasks, n_inits, n_videos), jnp.int32)
+    filmed = video_episodes(n_tasks, n_inits, n_videos) if film is None else list(film)
+    if any(not 0 <= i < n_tasks * n_inits for i in filmed):
+        raise ValueError(f"film: episodes must lie in [0, {n_tasks * n_inits}), got {filmed}")
+    video_idx = jnp.asarray(filmed, jnp.int32)
 
     @jax.jit
     def evaluate(params, stats, temperature=1.0, key=jax.random.PRNGKey(0), offset=state_offset(states)):
         keys = jax.random.split(jax.random.PRNGKey(0), tasks.shape[0])  # unused: the inits are fixed
         state = jax.vmap(env.reset_to)(keys, tasks, inits + offset)
         _, rec = rollout(env, policy, params, stats, state, key, n_chunks=n_chunks, greedy=not sample,
-                         temperature=temperature, record_qpos=n_videos > 0, execute=chunk)
+                         temperature=temperature, record_qpos=bool(filmed), execute=chunk)
         limit = horizon_chunks(state.info["horizon"], chunk, n_chunks) * chunk
         success = success_within(rec["success"], limit)
         t = jnp.arange(rec["success"].shape[1])[None]
         first = jnp.argmax(rec["success"] & (t < limit[:, None]), axis=1)
         first = jnp.where(success, first, limit)
-        qpos = rec["qpos"][video_idx] if n_videos > 0 else None
+        qpos = rec["qpos"][video_idx] if filmed else None
         return success, first, qpos
 
     return StatsBound(evaluate, stats)  # the statistics are an argument: see actions.StatsBound

@@ -293,11 +293,15 @@ def test_evaluator(env, base, prepared):
 
 def test_sampling_evaluator_temperature_and_key_are_live(env, base):
     """The sampling evaluator (experiments/sampling_gap.py) is one compile for every temperature and key:
-    near-zero temperature decodes the argmax whatever the key; at 1.6 the key changes the episode."""
+    near-zero temperature decodes the argmax whatever the key; at 1.6 the key changes the episode. It films
+    the episodes ``film`` names (experiments/film_checkpoint.py), and refuses ones it does not run."""
     cfg, policy, params, stats = base
-    run = evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS, n_videos=1, sample=True)
+    with pytest.raises(ValueError, match=r"film: episodes must lie in \[0, 4\)"):
+        evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS, film=[4], sample=True)
+    run = evaluate.make_evaluator(env, policy, stats, n_inits=2, max_steps=STEPS, film=[1, 2], sample=True)
     k1, k2 = jax.random.PRNGKey(1), jax.random.PRNGKey(2)
     cold = [np.asarray(run(params, 1e-4, k)[2]) for k in (k1, k2)]
+    assert cold[0].shape[0] == 2  # (episodes filmed, steps, nq)
     np.testing.assert_allclose(cold[0], cold[1], atol=1e-6)
     hot = [np.asarray(run(params, 1.6, k)[2]) for k in (k1, k2)]
     assert np.abs(hot[0] - hot[1]).max() > 1e-3

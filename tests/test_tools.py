@@ -716,3 +716,12 @@ def test_score_alternatives_top_k_and_the_r_each_score_reaches():
         run_table(cols, task=5)
     with pytest.raises(ValueError, match="metric must be one of"):
         run_table(cols, metric="tau")
+    # groups with no success: the advantage there ranks by length (here: the shorter, the higher)
+    from experiments.score_alternatives import failure_groups
+
+    cols["success"] = np.where(np.tile(np.repeat(np.arange(8), 8), epochs) < 2, success, False)
+    cols["advantage"] = -cols["length"]
+    rows = failure_groups(cols)
+    assert list(rows) == [f"epoch {e}" for e in range(1, epochs + 1)]
+    assert all(r["groups"] == 8 and r["all_failure_groups"] >= 6 for r in rows.values())
+    assert all(r["r_advantage_length_all_failure"] == pytest.approx(-1.0) for r in rows.values())
