@@ -17,7 +17,10 @@ import os
 import t2vla_jax  # noqa: F401  (JAX set-up first)
 
 
-def sheet(frames, labels, moments: int = 6):
+MOMENTS = 6  # frames per episode on a contact sheet
+
+
+def sheet(frames, labels, moments: int = MOMENTS):
     """(T, B, H, W, 3) frames -> one (B * H', moments * W', 3) image: each episode's row at ``moments``
     evenly spaced steps, bordered green where it has succeeded by then, red where not."""
     import numpy as np

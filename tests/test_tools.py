@@ -725,3 +725,21 @@ def test_score_alternatives_top_k_and_the_r_each_score_reaches():
     assert list(rows) == [f"epoch {e}" for e in range(1, epochs + 1)]
     assert all(r["groups"] == 8 and r["all_failure_groups"] >= 6 for r in rows.values())
     assert all(r["r_advantage_length_all_failure"] == pytest.approx(-1.0) for r in rows.values())
+
+
+def test_film_compare_takes_each_sheets_last_frames_and_refuses_unequal_sheets():
+    """film_compare keeps the last of a sheet's frames per episode, labels the columns, and refuses sheets of
+    different heights (other episode counts or frame sizes)."""
+    import numpy as np
+
+    from experiments.film_checkpoint import MOMENTS
+    from experiments.film_compare import compose, last_column
+
+    sheet = np.zeros((20, 10 * MOMENTS, 3), np.uint8)
+    sheet[:, -10:] = 200  # the last frame's column
+    col = last_column(sheet)
+    assert col.shape == (20, 10, 3) and (col == 200).all()
+    out = compose([("a", col), ("b", col)], header=14)
+    assert out.shape == (34, 20, 3) and (out[14:] == 200).all()
+    with pytest.raises(ValueError, match="different numbers of episodes"):
+        compose([("a", col), ("b", col[:10])])
