@@ -107,6 +107,26 @@ def failure_groups(cols: dict, task: int | None = None) -> dict:
     return out
 
 
+def failure_groups_by_task(runs_cols: list[dict]) -> dict:
+    """{task: summary} over several runs' records: how many of the task's groups had no success, over how many
+    (run, epoch) cells the advantage could be compared with length there, in how many of them it preferred the
+    shorter failures (r < 0), and the median r."""
+    tasks = sorted(set().union(*(np.unique(c["task"]).tolist() for c in runs_cols)))
+    out = {}
+    for t in tasks:
+        rs, failed, groups = [], 0, 0
+        for c in runs_cols:
+            for row in failure_groups(c, t).values():
+                failed += row["all_failure_groups"]
+                groups += row["groups"]
+                if row["r_advantage_length_all_failure"] is not None:
+                    rs.append(row["r_advantage_length_all_failure"])
+        out[int(t)] = {"all_failure_groups": failed, "groups": groups, "epochs_with_r": len(rs),
+                       "epochs_r_negative": int(np.sum(np.asarray(rs) < 0)),
+                       "median_r": float(np.median(rs)) if rs else None}
+    return out
+
+
 def table(results: dict) -> str:
     names = list(next(iter(next(iter(results.values())).values())))
     lines = ["| run | epochs | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
@@ -127,6 +147,9 @@ def main(argv=None) -> int:
     p.add_argument("--failure-groups", action="store_true",
                    help="also tabulate, per epoch, the groups with no success and how the advantage ranks "
                         "their rollouts by length")
+    p.add_argument("--failure-groups-by-task", action="store_true",
+                   help="also summarise, per task over all the runs, the groups with no success and how often the "
+                        "advantage there preferred the shorter failures")
     p.add_argument("--out-json", default=None)
     args = p.parse_args(argv)
     results = {}
@@ -159,6 +182,18 @@ def main(argv=None) -> int:
                 r = row["r_advantage_length_all_failure"]
                 print(f"| {name} | {ep} | {row['groups']} | {row['all_failure_groups']} | "
                       f"{100 * (row['success'] or 0):.0f}% | {'-' if r is None else f'{r:+.2f}'} |")
+    if args.failure_groups_by_task:
+        summary = failure_groups_by_task([runlog.read_rollouts(d) for d in args.runs])
+        print("\nGroups with no success, per task over all the runs' epochs: such groups / all groups, the epochs in "
+              "which the advantage could be compared with length there, those where it preferred the shorter "
+              "failures (r < 0), and the median r\n")
+        print("| task | groups with no success | epochs with such groups | of them r < 0 | median r |")
+        print("| ---: | ---: | ---: | ---: | ---: |")
+        for t, row in summary.items():
+            med = "-" if row["median_r"] is None else f"{row['median_r']:+.2f}"
+            print(f"| {t} | {row['all_failure_groups']} / {row['groups']} | {row['epochs_with_r']} | "
+                  f"{row['epochs_r_negative']} | {med} |")
+        results["_failure_groups_by_task"] = summary
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump(results, f, indent=1)

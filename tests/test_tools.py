@@ -725,6 +725,11 @@ def test_score_alternatives_top_k_and_the_r_each_score_reaches():
     assert list(rows) == [f"epoch {e}" for e in range(1, epochs + 1)]
     assert all(r["groups"] == 8 and r["all_failure_groups"] >= 6 for r in rows.values())
     assert all(r["r_advantage_length_all_failure"] == pytest.approx(-1.0) for r in rows.values())
+    from experiments.score_alternatives import failure_groups_by_task
+
+    summary = failure_groups_by_task([cols, cols])
+    assert set(summary) == {0, 1} and summary[1]["epochs_r_negative"] == summary[1]["epochs_with_r"] == 2 * epochs
+    assert summary[1]["median_r"] == pytest.approx(-1.0)
 
 
 def test_film_compare_takes_each_sheets_last_frames_and_refuses_unequal_sheets():
