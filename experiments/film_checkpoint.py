@@ -2,7 +2,8 @@
 ``--inits`` fixed initial states, decoded greedily (what evaluation measures) or sampled at
 ``--temperature``. Writes ``<tag>.gif`` (the episodes tiled, each framed green once it has succeeded),
 ``<tag>_sheet.png`` (the same episodes at a few moments, one row per episode, to look at without a player)
-and ``<tag>.json`` (per-episode success and first successful step).
+and ``<tag>.json`` (per-episode success, first successful step, and where each movable object started, ended
+and how high it went).
 
     python -m experiments.film_checkpoint --base bases/goal_discrete_full --task blue_block_on_plate \
         --checkpoint runs/gfc/cpu_gf_t2vla_s0:10 --inits 8 --out docs/figures/collapse

@@ -737,8 +737,18 @@ def test_film_compare_takes_each_sheets_last_frames_and_refuses_unequal_sheets()
     different heights (other episode counts or frame sizes)."""
     import numpy as np
 
-    from experiments.film_checkpoint import MOMENTS
+    from experiments.film_checkpoint import MOMENTS, sheet
     from experiments.film_compare import compose, last_column
+
+    # a contact sheet: one row per episode, MOMENTS frames each, the last one the episode's final frame
+    frames = np.zeros((10, 2, 8, 8, 3), np.uint8)
+    frames[-1] = 255
+    labels = np.zeros((10, 2), bool)
+    labels[5:, 1] = True
+    img = sheet(frames, labels)
+    assert img.shape == (2 * 12, MOMENTS * 12, 3)
+    assert (last_column(img)[2:10, 2:10] == 255).all() and (img[2:10, 2:10] == 0).all()
+    assert tuple(img[12, -1]) == (40, 200, 60) and tuple(img[0, -1]) == (200, 50, 40)  # success borders
 
     sheet = np.zeros((20, 10 * MOMENTS, 3), np.uint8)
     sheet[:, -10:] = 200  # the last frame's column
