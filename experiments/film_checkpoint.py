@@ -86,11 +86,12 @@ def main(argv=None):
     env, _ = make_suite(meta["suite"], image_size=meta["image_size"], tasks=[args.task], wrist_camera=wrist)
     params = checkpoint.load_policy(args.base, checkpoint.params_like(policy, observation_spec(meta["image_size"], wrist)))
     stats = ActionStats.from_json(meta["action_stats"])
+    run_dir, _, epoch = (args.checkpoint or "").rpartition(":")
     if args.checkpoint:
         # the run's state (its expert pool is per task) is restored with the run's own tasks
         from t2vla_jax.config import load_config
 
-        run_cfg = load_config(os.path.join(args.checkpoint.rpartition(":")[0], "config.yaml"))
+        run_cfg = load_config(os.path.join(run_dir, "config.yaml"))
         run_env, _ = make_suite(meta["suite"], image_size=meta["image_size"],
                                 tasks=run_cfg.env.tasks or meta["tasks"], wrist_camera=wrist)
         params = checkpoint_params(args.checkpoint, run_env, policy, stats, params)
@@ -106,8 +107,8 @@ def main(argv=None):
     steps = np.arange(q.shape[0])[:, None] * args.stride
     labels = (steps >= first[None]) & success[None]
     frames = render_qpos(env, q, args.size)
-    who = (os.path.basename(os.path.normpath(args.checkpoint.rpartition(":")[0])) + "_epoch" +
-           args.checkpoint.rpartition(":")[2]) if args.checkpoint else os.path.basename(os.path.normpath(args.base))
+    who = (f"{os.path.basename(os.path.normpath(run_dir))}_epoch{epoch}" if args.checkpoint
+           else os.path.basename(os.path.normpath(args.base)))
     tag = args.tag or f"{who}_{args.task}_" + (f"T{args.temperature:g}_seed{args.seed}" if sample else "greedy")
     os.makedirs(args.out, exist_ok=True)
     save_gif(grid_frames(frames, labels=labels), os.path.join(args.out, f"{tag}.gif"), fps=10)

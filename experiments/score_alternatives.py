@@ -152,38 +152,37 @@ def main(argv=None) -> int:
                         "advantage there preferred the shorter failures")
     p.add_argument("--out-json", default=None)
     args = p.parse_args(argv)
-    results = {}
+    records, results = {}, {}  # each run's records are read once and serve every table
     for d in args.runs:
+        name = os.path.basename(os.path.normpath(d))
         try:
-            cols = runlog.read_rollouts(d)
+            records[name] = runlog.read_rollouts(d)
+            results[name] = run_table(records[name], args.metric, args.task, args.per_epoch)
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        try:
-            results[os.path.basename(os.path.normpath(d))] = run_table(cols, args.metric, args.task, args.per_epoch)
         except ValueError as e:
             print(f"error: {d}: {e}", file=sys.stderr)
             return 2
     what = {"r": "r", "auroc": "AUROC"}[args.metric]
-    rows = "each epoch" if args.per_epoch else "mean over each half's epochs"
+    spans = "each epoch" if args.per_epoch else "mean over each half's epochs"
     only = "" if args.task is None else f"; task {args.task} only"
-    print(f"Within-group {what} with success ({rows}; groups with both outcomes{only})\n")
+    print(f"Within-group {what} with success ({spans}; groups with both outcomes{only})\n")
     print(table(results))
     if args.failure_groups:
         print("\nGroups with no success, per epoch: groups / all-failure groups / success rate / within-group r "
               f"of the advantage with the effective length over the all-failure groups{only}\n")
         print("| run | epoch | groups | all-failure groups | success | r(advantage, length) |")
         print("| --- | --- | ---: | ---: | ---: | ---: |")
-        for d in args.runs:
-            name = os.path.basename(os.path.normpath(d))
-            rows = failure_groups(runlog.read_rollouts(d), args.task)
+        for name, cols in records.items():
+            rows = failure_groups(cols, args.task)
             results[name]["failure_groups"] = rows
             for ep, row in rows.items():
                 r = row["r_advantage_length_all_failure"]
                 print(f"| {name} | {ep} | {row['groups']} | {row['all_failure_groups']} | "
                       f"{100 * (row['success'] or 0):.0f}% | {'-' if r is None else f'{r:+.2f}'} |")
     if args.failure_groups_by_task:
-        summary = failure_groups_by_task([runlog.read_rollouts(d) for d in args.runs])
+        summary = failure_groups_by_task(list(records.values()))
         print("\nGroups with no success, per task over all the runs' epochs: such groups / all groups, the epochs in "
               "which the advantage could be compared with length there, those where it preferred the shorter "
               "failures (r < 0), and the median r\n")
