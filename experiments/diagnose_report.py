@@ -3,6 +3,9 @@ top-1 lift with their 95% bootstrap intervals, and whether the go/no-go line is 
 
     python -m experiments.diagnose_report ROOT [--variants confidence/trainer ...] [--out-json FILE]
 
+Per base it also names the trainer's self-reward (``reward.mode`` t2vla or consensus) whose score ranks
+successes higher within groups at the base: a choice made on the diagnosis's (selection) states.
+
 ROOT holds one folder per base with its ``diagnose.json`` (``experiments/diagnose_bases.sh`` writes it so).
 Where the folder also holds the per-rollout scores (``rollouts_T<temperature>.npz``), a last column gives each
 variant's within-group AUROC once its within-group dependence on the effective length is removed
@@ -58,6 +61,20 @@ def length_neutral_auroc(cols: dict, variant: str) -> float:
     return signal_stats.within_group_auroc(score, cols["success"], cols["group"])
 
 
+# The two self-rewards the trainer offers, and the base-diagnosis variant that scores each at lr = 0.
+REWARD_SCORES = {"t2vla": "confidence/trainer", "consensus": "consensus/path_dtw/robot_stop"}
+
+
+def recommend_reward(rep: dict) -> tuple[str, dict] | None:
+    """The ``reward.mode`` whose score ranks successes higher within groups at the base, with both AUROCs;
+    None where the diagnosis lacks either score. The measurements behind this rule (consensus needs most of a
+    group to succeed, the confidence works where successes stop sooner) are in docs/RESULTS.md, section 4."""
+    if not all(v in rep for v in REWARD_SCORES.values()):
+        return None
+    aurocs = {mode: rep[v]["within_group_auroc"] for mode, v in REWARD_SCORES.items()}
+    return max(aurocs, key=aurocs.get), aurocs
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("root")
@@ -97,7 +114,14 @@ def main(argv=None) -> int:
                 out[key][v]["within_group_auroc_length_neutral"] = None if np.isnan(neutral) else neutral
             best = doc["best"].get(temp, {})
             print(f"\nbest non-leaking: confidence {best.get('best_confidence')}, similarity "
-                  f"{best.get('best_similarity')}\n")
+                  f"{best.get('best_similarity')}")
+            pick = recommend_reward(rep)
+            if pick is not None:
+                mode, aurocs = pick
+                print("reward that ranks successes higher at the base: reward.mode=" + mode + " ("
+                      + ", ".join(f"{m} {a:.2f}" for m, a in aurocs.items()) + ")")
+                out.setdefault(key, {})["recommended_reward_mode"] = mode
+            print()
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump(out, f, indent=1)

@@ -758,3 +758,15 @@ def test_film_compare_takes_each_sheets_last_frames_and_refuses_unequal_sheets()
     assert out.shape == (34, 20, 3) and (out[14:] == 200).all()
     with pytest.raises(ValueError, match="different numbers of episodes"):
         compose([("a", col), ("b", col[:10])])
+
+
+def test_diagnose_report_names_the_self_reward_that_ranks_higher_at_the_base():
+    from experiments.diagnose_report import REWARD_SCORES, recommend_reward
+
+    def rep(t2vla, consensus):
+        return {REWARD_SCORES["t2vla"]: {"within_group_auroc": t2vla},
+                REWARD_SCORES["consensus"]: {"within_group_auroc": consensus}}
+
+    assert recommend_reward(rep(0.86, 0.53)) == ("t2vla", {"t2vla": 0.86, "consensus": 0.53})
+    assert recommend_reward(rep(0.45, 0.68))[0] == "consensus"
+    assert recommend_reward({REWARD_SCORES["t2vla"]: {"within_group_auroc": 0.9}}) is None  # a score missing
