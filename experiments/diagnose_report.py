@@ -75,6 +75,16 @@ def recommend_reward(rep: dict) -> tuple[str, dict] | None:
     return max(aurocs, key=aurocs.get), aurocs
 
 
+def summed_rewards_auroc(cols: dict) -> float:
+    """Within-group AUROC of the two self-rewards' scores added after z-scoring each within its group: whether
+    one reward that mixes both ranks as well as picking the better one; nan where the file lacks either."""
+    if not all(v in cols for v in REWARD_SCORES.values()):
+        return float("nan")
+    group = cols["group"]
+    total = sum(signal_stats.standardize_within_groups(cols[v], group) for v in REWARD_SCORES.values())
+    return signal_stats.within_group_auroc(total, cols["success"], group)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("root")
@@ -118,9 +128,12 @@ def main(argv=None) -> int:
             pick = recommend_reward(rep)
             if pick is not None:
                 mode, aurocs = pick
+                both = summed_rewards_auroc(cols) if cols is not None else float("nan")
                 print("reward that ranks successes higher at the base: reward.mode=" + mode + " ("
-                      + ", ".join(f"{m} {a:.2f}" for m, a in aurocs.items()) + ")")
+                      + ", ".join(f"{m} {a:.2f}" for m, a in aurocs.items())
+                      + ("" if np.isnan(both) else f"; the two z-scored within groups and summed {both:.2f}") + ")")
                 out.setdefault(key, {})["recommended_reward_mode"] = mode
+                out[key]["summed_rewards_auroc"] = None if np.isnan(both) else both
             print()
     if args.out_json:
         with open(args.out_json, "w") as f:

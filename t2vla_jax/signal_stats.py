@@ -104,6 +104,18 @@ def length_neutral(score, length, group):
     return out
 
 
+def standardize_within_groups(score, group):
+    """``score`` demeaned and divided by its standard deviation within each group (a constant group gets 0), so
+    that scores on different scales can be added group by group."""
+    score = np.asarray(score, float)
+    out = np.zeros_like(score)
+    for m in _groups(group)[1]:
+        x = score[m] - score[m].mean()
+        sd = float(x.std())
+        out[m] = x / sd if sd > 0 else 0.0
+    return out
+
+
 def pearson_r(x, y) -> float:
     x, y = np.asarray(x, float), np.asarray(y, float)
     if x.size < 2 or np.std(x) == 0 or np.std(y) == 0:

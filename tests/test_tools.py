@@ -770,3 +770,11 @@ def test_diagnose_report_names_the_self_reward_that_ranks_higher_at_the_base():
     assert recommend_reward(rep(0.86, 0.53)) == ("t2vla", {"t2vla": 0.86, "consensus": 0.53})
     assert recommend_reward(rep(0.45, 0.68))[0] == "consensus"
     assert recommend_reward({REWARD_SCORES["t2vla"]: {"within_group_auroc": 0.9}}) is None  # a score missing
+
+
+def test_standardize_within_groups_scales_each_group_and_zeroes_constant_ones():
+    import numpy as np
+
+    from t2vla_jax.signal_stats import standardize_within_groups
+    z = standardize_within_groups([1.0, 3.0, 10.0, 30.0, 5.0, 5.0], [0, 0, 1, 1, 2, 2])
+    np.testing.assert_allclose(z, [-1.0, 1.0, -1.0, 1.0, 0.0, 0.0])
