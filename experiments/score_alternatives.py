@@ -107,6 +107,34 @@ def failure_groups(cols: dict, task: int | None = None) -> dict:
     return out
 
 
+GROUP_KINDS = ("no success", "mixed", "all success")
+
+
+def reward_spread(cols: dict, task: int | None = None) -> dict:
+    """{kind: {"groups", "median_ratio"}}: per group (of ``task``, or all) with two or more valid rollouts, the
+    standard deviation of its rewards over that epoch's whole-batch standard deviation, by whether none, some or
+    all of its rollouts succeed; medians over all epochs. Eq. 13 divides by the group's own deviation, so every
+    group's advantages come out the same size; dividing by the batch's instead would shrink a group's push in
+    proportion to this ratio, so where the ratio of the groups with no success is close to the mixed groups',
+    that change would not take their push away."""
+    valid = cols["valid"].astype(bool)
+    ratios = {k: [] for k in GROUP_KINDS}
+    for ep in np.unique(cols["epoch"]):
+        m = (cols["epoch"] == ep) & valid
+        batch_sd = float(cols["reward"][m].std())
+        if batch_sd <= 0:
+            continue
+        sel = m if task is None else m & (cols["task"] == task)
+        for i in np.unique(cols["group"][sel]):
+            g = sel & (cols["group"] == i)
+            if g.sum() < 2:
+                continue
+            s = cols["success"][g].astype(bool)
+            kind = GROUP_KINDS[0] if not s.any() else GROUP_KINDS[2] if s.all() else GROUP_KINDS[1]
+            ratios[kind].append(float(cols["reward"][g].std()) / batch_sd)
+    return {k: {"groups": len(v), "median_ratio": float(np.median(v)) if v else None} for k, v in ratios.items()}
+
+
 def failure_groups_by_task(runs_cols: list[dict]) -> dict:
     """{task: summary} over several runs' records: how many of the task's groups had no success, over how many
     (run, epoch) cells the advantage could be compared with length there, in how many of them it preferred the
@@ -150,6 +178,9 @@ def main(argv=None) -> int:
     p.add_argument("--failure-groups-by-task", action="store_true",
                    help="also summarise, per task over all the runs, the groups with no success and how often the "
                         "advantage there preferred the shorter failures")
+    p.add_argument("--reward-spread", action="store_true",
+                   help="also tabulate each group's reward spread against the batch's, for groups with no, some "
+                        "and only successes")
     p.add_argument("--out-json", default=None)
     args = p.parse_args(argv)
     records, results = {}, {}  # each run's records are read once and serve every table
@@ -193,6 +224,17 @@ def main(argv=None) -> int:
             print(f"| {t} | {row['all_failure_groups']} / {row['groups']} | {row['epochs_with_r']} | "
                   f"{row['epochs_r_negative']} | {med} |")
         results["_failure_groups_by_task"] = summary
+    if args.reward_spread:
+        print("\nEach group's reward standard deviation over its epoch's batch standard deviation, median over the "
+              f"epochs' groups (groups with two or more valid rollouts{only})\n")
+        print("| run | " + " | ".join(GROUP_KINDS) + " |")
+        print("| --- |" + " ---: |" * len(GROUP_KINDS))
+        for name, cols in records.items():
+            row = reward_spread(cols, args.task)
+            results[name]["reward_spread"] = row
+            cells = ["-" if row[k]["median_ratio"] is None else f"{row[k]['median_ratio']:.2f} ({row[k]['groups']})"
+                     for k in GROUP_KINDS]
+            print(f"| {name} | " + " | ".join(cells) + " |")
     if args.out_json:
         with open(args.out_json, "w") as f:
             json.dump(results, f, indent=1)

@@ -778,3 +778,23 @@ def test_standardize_within_groups_scales_each_group_and_zeroes_constant_ones():
     from t2vla_jax.signal_stats import standardize_within_groups
     z = standardize_within_groups([1.0, 3.0, 10.0, 30.0, 5.0, 5.0], [0, 0, 1, 1, 2, 2])
     np.testing.assert_allclose(z, [-1.0, 1.0, -1.0, 1.0, 0.0, 0.0])
+
+
+def test_score_alternatives_reward_spread_by_group_kind():
+    """Groups with no, some and only successes are told apart, and each group's spread is read against its own
+    epoch's batch: a group twice as spread as another gets twice the ratio."""
+    import numpy as np
+
+    from experiments.score_alternatives import reward_spread
+
+    success = np.array([0, 0, 1, 0, 1, 1], bool)
+    cols = {"epoch": np.ones(6, int), "valid": np.ones(6, bool), "group": np.repeat(np.arange(3), 2),
+            "task": np.array([0, 0, 0, 0, 1, 1]), "success": success,
+            "reward": np.array([0.0, 1.0, 0.0, 2.0, 5.0, 5.0])}
+    sd = cols["reward"].std()
+    out = reward_spread(cols)
+    assert out["no success"] == {"groups": 1, "median_ratio": pytest.approx(0.5 / sd)}
+    assert out["mixed"]["median_ratio"] == pytest.approx(1.0 / sd)
+    assert out["all success"]["median_ratio"] == 0.0
+    only_task_1 = reward_spread(cols, task=1)
+    assert only_task_1["no success"]["groups"] == 0 and only_task_1["all success"]["groups"] == 1
