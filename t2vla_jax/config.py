@@ -115,6 +115,10 @@ class RewardConfig:
     # similarity of the end-effector path to the group's others), endpoint_distance, endpoint_density,
     # endpoint_gripper_density (of where the path ends)
     consensus: str = "path_dtw"
+    # mode "consensus": who votes (consensus.CONSENSUS_REFERENCES): "group" (the group's other rollouts, which
+    # drift with the policy) or "base" (group_size rollouts of the frozen SFT policy from the same start states,
+    # rolled out beside the group every epoch: a majority the drift cannot move, for one more rollout batch)
+    consensus_reference: str = "group"
     fusion: str = "minmax"  # fusion weight w: minmax (Eq. 11), static, max_routing, amf, sigmoid, zscore
     similarity: str = "dtw"  # dtw (Eq. 8) or euclidean
     normalization: str = "per_task"  # action bounds for DTW: per_task (batch + pool) or fixed [-1, 1]
@@ -361,7 +365,7 @@ def validate(cfg: Config) -> Config:
     from t2vla_jax.policies.flow import FLOW_CONFIDENCES, FLOW_EXPERTS
     from t2vla_jax.ttrl import HORIZONS, SIMILARITY_SPACES
     from t2vla_jax.scoring import NORMALIZATIONS, POOL_INSERTS, SIMILARITIES
-    from t2vla_jax.consensus import CONSENSUS_SCORES
+    from t2vla_jax.consensus import CONSENSUS_REFERENCES, CONSENSUS_SCORES
     from t2vla_jax.grpo import LOSS_AGGS
 
     _choice("stage", cfg.stage, STAGES)
@@ -446,6 +450,10 @@ def validate(cfg: Config) -> Config:
     _bool("reward.per_batch_advantage", r.per_batch_advantage)
     _float("reward.random_p", r.random_p, 0, 1)
     _choice("reward.consensus", r.consensus, CONSENSUS_SCORES)
+    _choice("reward.consensus_reference", r.consensus_reference, CONSENSUS_REFERENCES)
+    if r.consensus_reference != "group" and r.mode != "consensus":
+        raise ConfigError(f"reward.consensus_reference applies to reward.mode: consensus only, got mode {r.mode!r}; "
+                          f"leave it 'group'")
     _choice("reward.space", r.space, tuple(SIMILARITY_SPACES))
     _choice("reward.pool_insert", r.pool_insert, POOL_INSERTS)
     _bool("reward.length_neutral", r.length_neutral)
@@ -476,6 +484,9 @@ def validate(cfg: Config) -> Config:
     _choice("ttrl.token_mask", t.token_mask, TOKEN_MASKS)
     _bool("ttrl.gripper_sign", t.gripper_sign)
     _choice("ttrl.horizon", t.horizon, HORIZONS)
+    if r.consensus_reference == "base" and t.horizon == "first_success":
+        raise ConfigError("reward.consensus_reference: base records no success for its reference rollouts, so it "
+                          "cannot cut them at the first success; set ttrl.horizon to one of ['robot_stop', 'fixed']")
     _choice("ttrl.confidence_temperature", t.confidence_temperature, CONFIDENCE_TEMPERATURES)
     _choice("ttrl.confidence_policy", t.confidence_policy, CONFIDENCE_POLICIES)
     _int("ttrl.confidence_chunks", t.confidence_chunks, 0)

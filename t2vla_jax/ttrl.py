@@ -251,6 +251,7 @@ class Trainer:
         self.scoring = scoring_config(cfg)
         self.oracle = cfg.reward.mode == "env_success"
         self.random_reward = cfg.reward.mode == "random"
+        self.base_voters = cfg.reward.mode == "consensus" and cfg.reward.consensus_reference == "base"
         self.state_offset = state_offset(cfg.env.states)
         self.optimizer = make_optimizer(t, t.epochs * t.update_epochs * t.minibatches)
         # the action statistics are the compiled epoch's argument (actions.StatsBound): ``use_stats`` swaps
@@ -371,24 +372,47 @@ class Trainer:
         return self.with_horizons(self.sample_rollouts(state, stats))
 
     def sample_rollouts(self, state: TrainState, stats=None):
-        """The groups' rollouts as recorded, with each task's horizon in chunks (``limit``)."""
+        """The groups' rollouts as recorded, with each task's horizon in chunks (``limit``); with
+        ``reward.consensus_reference: base`` also the frozen SFT policy's rollouts from the same start states
+        (``reference``: end-effector path, gripper command, motion and validity, no success)."""
         _, k_start, k_roll, _, _ = epoch_keys(state.rng)
         start, task_ids, group_ids, init_ids = self._start_states(k_start)
         stats = self.stats if stats is None else stats
-        _, rec = rollout(self.env, self.policy, state.params, stats, start, k_roll, n_chunks=self.n_chunks,
-                         temperature=self.t.temperature, ref_params=state.ref_params)
+
+        def roll(params, key):
+            return rollout(self.env, self.policy, params, stats, start, key, n_chunks=self.n_chunks,
+                           temperature=self.t.temperature, ref_params=state.ref_params)[1]
+
+        reference = None
+        if self.base_voters:
+            # both policies in one vmapped rollout: one compiled scan and one batch of 2N on the device
+            both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), state.params, state.ref_params)
+            recs = jax.vmap(roll)(both, jnp.stack([k_roll, jax.random.fold_in(k_roll, 1)]))
+            rec = jax.tree_util.tree_map(lambda x: x[0], recs)
+            base = sanitize_rollouts(jax.tree_util.tree_map(lambda x: x[1], recs))
+            reference = {"ee": base["ee"], "gripper": base["action"][..., GRIPPER_DIM:GRIPPER_DIM + 1],
+                         "motion": base["motion"], "valid": base["valid"]}
+        else:
+            rec = roll(state.params, k_roll)
         rec = sanitize_rollouts(rec)
         limit = horizon_chunks(start.info["horizon"], self.chunk, self.n_chunks)
         rec.update(task_ids=task_ids, group_ids=group_ids, init_ids=init_ids, limit=limit)
+        if reference is not None:
+            rec["reference"] = reference
         return rec
 
     def with_horizons(self, rec):
         """``rec`` with each rollout's effective horizon in chunks (``n_valid``): success's first step for
-        the oracle, ``ttrl.horizon`` otherwise."""
+        the oracle, ``ttrl.horizon`` otherwise (also for the reference rollouts, whose ``n_steps`` it adds)."""
         t = self.t
         n_valid = effective_chunks("first_success" if self.oracle else t.horizon, rec, self.chunk, rec["limit"],
                                    t.idle_chunks, t.idle_threshold)
-        return {**rec, "n_valid": n_valid}
+        out = {**rec, "n_valid": n_valid}
+        if "reference" in rec:  # config.validate keeps ttrl.horizon off first_success here: no success to read
+            ref = rec["reference"]
+            ref_chunks = effective_chunks(t.horizon, ref, self.chunk, rec["limit"], t.idle_chunks, t.idle_threshold)
+            out["reference"] = {**ref, "n_steps": ref_chunks * self.chunk}
+        return out
 
     def scoring_phase(self, state: TrainState, rec):
         """Phases 2-4 up to the advantage: confidence, experts, pool, DTW, reward, advantages."""
@@ -409,7 +433,7 @@ class Trainer:
         if self.cfg.reward.mode == "consensus":  # the rollouts' agreement within their group, over the horizon
             consensus = consensus_reward(self.cfg.reward.consensus, rec["ee"],
                                          rec["action"][..., GRIPPER_DIM:GRIPPER_DIM + 1], lengths, rec["valid"],
-                                         self.t.group_size)
+                                         self.t.group_size, reference=rec.get("reference"))
         pool, s = score_rollouts(self.scoring, state.pool, similarity_features(rec, self.cfg.reward.space),
                                  lengths, conf, rec["task_ids"],
                                  rec["group_ids"], kl_steps, state.kl.value, state.epoch, n_groups=self.t.groups,

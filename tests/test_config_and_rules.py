@@ -81,6 +81,10 @@ def test_yaml_syntax_errors_name_the_file_or_the_override(tmp_path):
     (["ttrl.confidence_chunks=-1"], r"ttrl.confidence_chunks must be an integer >= 0"),
     (["reward.mode=consensus", "ttrl.group_size=2"], r"reward.mode: consensus needs ttrl.group_size >= 3"),
     (["reward.consensus=majority"], r"reward.consensus must be one of \['path_dtw'"),
+    (["reward.consensus_reference=sft"], r"reward.consensus_reference must be one of \['group', 'base'\]"),
+    (["reward.consensus_reference=base"], "reward.consensus_reference applies to reward.mode: consensus only"),
+    (["reward.mode=consensus", "reward.consensus_reference=base", "ttrl.horizon=first_success"],
+     r"set ttrl.horizon to one of \['robot_stop', 'fixed'\]"),
     (["policy.kind=flow", "policy.flow_confidence=kde"], r"policy.flow_confidence must be one of"),
 ])
 def test_self_reward_switches_refuse_bad_values_and_combinations(overrides, field):

@@ -1,10 +1,12 @@
 """Group consensus (t2vla_jax.consensus) on hand-made groups: typical rollouts score above outliers,
-invalid and lone rollouts are handled, and the end point is the horizon's last step."""
+invalid and lone rollouts are handled, the end point is the horizon's last step, and reference voters (the
+frozen base's rollouts) replace the group's own."""
 
 import jax.numpy as jnp
 import numpy as np
 
-from t2vla_jax.consensus import consensus_columns, end_points, endpoint_consensus, group_members, trajectory_consensus
+from t2vla_jax.consensus import (consensus_columns, consensus_reward, end_points, endpoint_consensus, group_members,
+                                 trajectory_consensus)
 
 K = 4
 
@@ -57,3 +59,47 @@ def test_identical_paths_agree_and_a_different_path_agrees_less():
     cols = consensus_columns(feats, jnp.ones((8, 12, 1)), jnp.full((8,), 12), jnp.ones(8, bool), K)
     assert set(cols) == {"endpoint_distance", "endpoint_density", "endpoint_gripper_density", "path_dtw"}
     assert all(np.asarray(v).shape == (8,) for v in cols.values())
+
+
+def _paths():
+    """(8, 12, 3): in each group of 4 the policy's rollouts 0 and 1 follow ``line``, 2 and 3 ``other``, and the
+    reference rollouts all follow ``line`` in group 0 and ``other`` in group 1."""
+    t = jnp.linspace(0, 1, 12)
+    line, other = jnp.stack([t, t, t], -1), jnp.stack([t, -t, 0 * t], -1)
+    rec = jnp.stack([line, line, other, other] * 2)
+    ref = jnp.stack([line] * 4 + [other] * 4)
+    return rec, ref
+
+
+def _reference(ee, valid=None):
+    n = ee.shape[0]
+    return {"ee": ee, "gripper": jnp.ones((n, ee.shape[1], 1)), "n_steps": jnp.full((n,), ee.shape[1]),
+            "valid": jnp.ones(n, bool) if valid is None else valid}
+
+
+def test_reference_voters_decide_which_path_is_typical():
+    """With the group split 2-2 its own vote cannot separate the paths; the reference (the base) does, in
+    opposite directions in the two groups, for every score; and the group's own rollouts no longer vote."""
+    rec, ref = _paths()
+    grip, steps, valid = jnp.ones((8, 12, 1)), jnp.full((8,), 12), jnp.ones(8, bool)
+    for name in ("path_dtw", "endpoint_distance", "endpoint_density", "endpoint_gripper_density"):
+        own = np.asarray(consensus_reward(name, rec, grip, steps, valid, K))
+        np.testing.assert_allclose(own[:2], own[2:4], rtol=1e-5)  # 2-2: a tie within the group
+        voted = np.asarray(consensus_reward(name, rec, grip, steps, valid, K, reference=_reference(ref)))
+        assert voted[:2].min() > voted[2:4].max() and voted[6:8].min() > voted[4:6].max(), (name, voted)
+        moved = rec.at[1].set(rec[2])  # a group member changes; rollout 0's voters do not
+        again = np.asarray(consensus_reward(name, moved, grip, steps, valid, K, reference=_reference(ref)))
+        if name != "path_dtw":  # (the path's min-max scaling spans the whole batch, so it may move a little)
+            np.testing.assert_allclose(again[0], voted[0], rtol=1e-6)
+
+
+def test_invalid_reference_rollouts_do_not_vote():
+    rec, ref = _paths()
+    grip, steps, valid = jnp.ones((8, 12, 1)), jnp.full((8,), 12), jnp.ones(8, bool)
+    ref_valid = jnp.ones(8, bool).at[jnp.arange(4)].set(False)  # group 0 has no valid reference
+    bad = ref.at[:4].set(99.0)
+    for name in ("endpoint_distance", "endpoint_density"):
+        a = np.asarray(consensus_reward(name, rec, grip, steps, valid, K, reference=_reference(ref, ref_valid)))
+        b = np.asarray(consensus_reward(name, rec, grip, steps, valid, K, reference=_reference(bad, ref_valid)))
+        np.testing.assert_array_equal(a[:4], 0.0)
+        np.testing.assert_allclose(a[4:], b[4:], rtol=1e-6)

@@ -32,7 +32,8 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     over the end-effector path, confidence scored by the frozen SFT policy; for the discrete policy the
     length-neutral advantage under the robot-stops horizon, the confidence of the first chunk only and
     executing half of each chunk, for the flow policy the fixed horizon, the policy-dependent ``draws``
-    confidence and the group-consensus reward (``reward.mode: consensus``)): corrupting
+    confidence and the consensus reward voted by the frozen base's rollouts (``reward.mode: consensus``,
+    ``reward.consensus_reference: base``)): corrupting
     success changes nothing the epoch computes, the per-rollout record included. (``ttrl.horizon:
     first_success`` reads success by design and is left out: it is the paper-literal measurement.)
 
@@ -49,7 +50,7 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     if kind == "flow":
         # groups of 4: the consensus of a pair is symmetric (both get the same reward, so no advantage)
         extra.update({"policy.kind": "flow", "policy.flow_confidence": "draws", "policy.flow_confidence_draws": 2,
-                      "reward.mode": "consensus", "ttrl.group_size": 4})
+                      "reward.mode": "consensus", "reward.consensus_reference": "base", "ttrl.group_size": 4})
     else:  # the robot-stops horizon here, so that the length-neutral advantage sees lengths vary
         extra.update({"ttrl.confidence_temperature": "one", "ttrl.horizon": "robot_stop",
                       "reward.length_neutral": True, "ttrl.confidence_chunks": 1, "policy.execute": 4})
@@ -71,6 +72,12 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     assert bool(ref[1]["finite"]) and not _leaves_equal(ref[0].params, state.params)
     for corrupt in ("negate", "coin"):
         assert_blind_to_success(ref, learn(state, corrupt_success(rec, corrupt)))
+    if kind == "flow":  # the consensus voters are the frozen base's rollouts, recorded without any success
+        assert "success" not in rec["reference"]
+        moved = sample(state.replace(params=jax.tree_util.tree_map(lambda x: 1.5 * x + 0.01, state.params)))
+        assert not np.allclose(np.asarray(moved["ee"]), np.asarray(rec["ee"]))  # the policy's rollouts move
+        np.testing.assert_allclose(np.asarray(moved["reference"]["ee"]), np.asarray(rec["reference"]["ee"]),
+                                   rtol=1e-5, atol=1e-6)  # the base's do not
     # the fixed horizon counts every chunk (the tiny base rarely stops sooner, so the length-neutral
     # regression is traced here but its effect is tested in test_scoring); the end-effector pool stores 4
     # features a step
