@@ -119,6 +119,10 @@ class RewardConfig:
     # drift with the policy) or "base" (group_size rollouts of the frozen SFT policy from the same start states,
     # rolled out beside the group every epoch: a majority the drift cannot move, for one more rollout batch)
     consensus_reference: str = "group"
+    # consensus_reference "base": the temperature the base's voters sample at (discrete policies; null: the
+    # group's ttrl.temperature). Below 1 the voters' majority sits nearer the base's greedy path, which on
+    # tasks whose T = 1 samples mostly fail is the better one to agree with.
+    consensus_voter_temperature: float | None = None
     fusion: str = "minmax"  # fusion weight w: minmax (Eq. 11), static, max_routing, amf, sigmoid, zscore
     similarity: str = "dtw"  # dtw (Eq. 8) or euclidean
     normalization: str = "per_task"  # action bounds for DTW: per_task (batch + pool) or fixed [-1, 1]
@@ -454,6 +458,14 @@ def validate(cfg: Config) -> Config:
     if r.consensus_reference != "group" and r.mode != "consensus":
         raise ConfigError(f"reward.consensus_reference applies to reward.mode: consensus only, got mode {r.mode!r}; "
                           f"leave it 'group'")
+    if r.consensus_voter_temperature is not None:
+        _float("reward.consensus_voter_temperature", r.consensus_voter_temperature, 0, open_lo=True)
+        if r.consensus_reference != "base":
+            raise ConfigError("reward.consensus_voter_temperature applies to reward.consensus_reference: base only, "
+                              f"got {r.consensus_reference!r}; leave it null")
+        if p.kind != "discrete":
+            raise ConfigError("reward.consensus_voter_temperature applies to discrete policies (a flow policy samples "
+                              "at policy.noise_level); with policy.kind: flow leave it null")
     _choice("reward.space", r.space, tuple(SIMILARITY_SPACES))
     _choice("reward.pool_insert", r.pool_insert, POOL_INSERTS)
     _bool("reward.length_neutral", r.length_neutral)

@@ -379,15 +379,18 @@ class Trainer:
         start, task_ids, group_ids, init_ids = self._start_states(k_start)
         stats = self.stats if stats is None else stats
 
-        def roll(params, key):
+        def roll(params, key, temperature=self.t.temperature):
             return rollout(self.env, self.policy, params, stats, start, key, n_chunks=self.n_chunks,
-                           temperature=self.t.temperature, ref_params=state.ref_params)[1]
+                           temperature=temperature, ref_params=state.ref_params)[1]
 
         reference = None
         if self.base_voters:
-            # both policies in one vmapped rollout: one compiled scan and one batch of 2N on the device
+            # both policies in one vmapped rollout: one compiled scan and one batch of 2N on the device; the
+            # voters may sample at their own temperature (reward.consensus_voter_temperature)
+            voter_t = self.cfg.reward.consensus_voter_temperature
+            temps = jnp.array([self.t.temperature, self.t.temperature if voter_t is None else voter_t])
             both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), state.params, state.ref_params)
-            recs = jax.vmap(roll)(both, jnp.stack([k_roll, jax.random.fold_in(k_roll, 1)]))
+            recs = jax.vmap(roll)(both, jnp.stack([k_roll, jax.random.fold_in(k_roll, 1)]), temps)
             rec = jax.tree_util.tree_map(lambda x: x[0], recs)
             base = sanitize_rollouts(jax.tree_util.tree_map(lambda x: x[1], recs))
             reference = {"ee": base["ee"], "gripper": base["action"][..., GRIPPER_DIM:GRIPPER_DIM + 1],

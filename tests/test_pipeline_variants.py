@@ -87,6 +87,27 @@ def test_no_reward_leak_in_the_self_reward_variants(env, base, kind):
     assert ref[0].pool.actions.shape[-1] == 4
 
 
+def test_base_voters_sample_at_their_own_temperature(env, base):
+    """``reward.consensus_voter_temperature``: the frozen base's voters sample at it, the group at
+    ``ttrl.temperature``. Near 0 the 4 voters of a group, which start from one state, follow one path, while the
+    group's rollouts at T = 1 still part; the voters' record still holds no success."""
+    cfg, policy, params, stats = base
+    cfg_v = load_config(None, tiny_overrides(**{"reward.mode": "consensus", "reward.consensus_reference": "base",
+                                                "reward.consensus_voter_temperature": 1e-3, "ttrl.group_size": 4,
+                                                "ttrl.temperature": 1.0}))
+    tr = ttrl.Trainer(cfg_v, env, policy, stats)
+    rec = jax.jit(tr.sample_rollouts)(tr.init_state(params, 0))
+    assert "success" not in rec["reference"]
+
+    def spread(ee):  # per group: the largest std over its rollouts of any step's end-effector coordinate
+        ee = np.asarray(ee).reshape(tr.t.groups, tr.t.group_size, *ee.shape[1:])
+        return ee.std(axis=1).reshape(tr.t.groups, -1).max(axis=1)
+
+    voters, group = spread(rec["reference"]["ee"]), spread(rec["ee"])
+    assert np.all(group > 1e-3), group  # T = 1: the group's rollouts part
+    assert np.all(voters < 0.1 * group), (voters, group)  # T -> 0: the voters do not
+
+
 def test_oracle_mode_reads_success(env, base):
     cfg, policy, params, stats = base
     # groups of 4: with a binary reward and no KL term, coin-flipped success must leave some group unequal
