@@ -798,3 +798,28 @@ def test_score_alternatives_reward_spread_by_group_kind():
     assert out["all success"]["median_ratio"] == 0.0
     only_task_1 = reward_spread(cols, task=1)
     assert only_task_1["no success"]["groups"] == 0 and only_task_1["all success"]["groups"] == 1
+
+
+def test_gap_vs_change_finds_greedy_falling_where_samples_fail(tmp_path):
+    """Three tasks whose greedy-minus-sampled gap is 0.1, 0.3, 0.5 and whose greedy success then changes by
+    +0.1, -0.1, -0.3: r is -1 and the larger-gap task falls more; a run without a sampled block is refused."""
+    from experiments import gap_vs_change
+
+    def write(run, epoch, greedy, sampled=None):
+        os.makedirs(tmp_path / run / "eval", exist_ok=True)
+        rec = {"tasks": {t: {"rate": g} for t, g in greedy.items()}}
+        if sampled is not None:
+            rec["sampled"] = {"tasks": {t: {"rate": s} for t, s in sampled.items()}}
+        (tmp_path / run / "eval" / f"epoch_{epoch:04d}.json").write_text(json.dumps(rec))
+
+    before, sampled = {"a": 0.6, "b": 0.8, "c": 0.9}, {"a": 0.5, "b": 0.5, "c": 0.4}
+    write("arm_s0", 0, before, sampled)
+    write("arm_s0", 16, {"a": 0.7, "b": 0.7, "c": 0.6}, sampled)
+    table = gap_vs_change.arm_table([str(tmp_path / "arm_s0")], n_boot=200)
+    assert table["r"] == pytest.approx(-1.0)
+    assert table["gap"] == pytest.approx([0.1, 0.3, 0.5]) and table["change"] == pytest.approx([0.1, -0.1, -0.3])
+    assert table["change_large_gap"] == pytest.approx(-0.3) and table["change_small_gap"] == pytest.approx(0.0)
+    write("greedy_only", 0, before)
+    write("greedy_only", 16, before)
+    with pytest.raises(SystemExit, match="no sampled evaluation"):
+        gap_vs_change.per_task(str(tmp_path / "greedy_only"))
