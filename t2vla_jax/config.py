@@ -120,8 +120,8 @@ class RewardConfig:
     # rolled out beside the group every epoch: a majority the drift cannot move, for one more rollout batch)
     consensus_reference: str = "group"
     # consensus_reference "base": the temperature the base's voters sample at (discrete policies; null: the
-    # group's ttrl.temperature). Below 1 the voters' majority sits nearer the base's greedy path, which on
-    # tasks whose T = 1 samples mostly fail is the better one to agree with.
+    # group's ttrl.temperature). Below 1 the voters' majority sits nearer the base's greedy path: the lever for
+    # tasks whose T = 1 samples mostly fail while greedy decoding succeeds (docs/RESULTS.md).
     consensus_voter_temperature: float | None = None
     fusion: str = "minmax"  # fusion weight w: minmax (Eq. 11), static, max_routing, amf, sigmoid, zscore
     similarity: str = "dtw"  # dtw (Eq. 8) or euclidean
