@@ -1,10 +1,10 @@
-"""MJX's two physics backends on our scenes: JAX (the default) and MuJoCo Warp (``impl="warp"``, NVIDIA GPUs).
+"""MJX's two physics backends on our scenes: JAX (the default) and MuJoCo Warp (``impl="warp"``; NVIDIA GPUs, or the CPU with warp-clang).
 
     python benchmarks/warp_backend.py --suites spatial object --envs 4096 --json out.json   # on the GPU
     python benchmarks/warp_backend.py --suites goal --envs 8 --steps 10 --impls jax          # a CPU smoke run
 
 For each suite and backend it builds the suite's scene (``envs.env.ManipulationEnv``, no camera), puts a batch
-of ``--envs`` worlds at the scene's reset state, and jits one ``lax.scan`` of ``--steps`` control steps
+of ``--envs`` worlds at the qpos of one ``env.reset`` draw (key 0), and jits one ``lax.scan`` of ``--steps`` control steps
 (``SUBSTEPS`` physics steps each, random actuator targets within their ranges, the same sequence for both
 backends). It reports the compile time (first call), control steps/s (median of ``--repeats`` later calls,
 ``block_until_ready``), and, once both have run, how far Warp's final ``qpos`` lies from the JAX backend's after the same
@@ -37,7 +37,8 @@ from envs.tasks import SUITES  # noqa: E402
 
 
 def make_batch(env: ManipulationEnv, impl: str, n_envs: int, args) -> tuple[mjx.Model, mjx.Data]:
-    """The backend's model and ``n_envs`` worlds at the env's reset state (task 0's first placement)."""
+    """The backend's model and ``n_envs`` worlds at the qpos of ``env.reset(PRNGKey(0))`` (one drawn task and start
+    state, the same in every world; velocities and controls start at zero)."""
     m = env.mj_model
     mx = mjx.put_model(m, impl=impl)
     state = env.reset(jax.random.PRNGKey(0))

@@ -5,7 +5,7 @@
 # Warp loads only if present; the examples), compresses it with xz (83 MB) and splits it into three ignored
 # folders, each small enough to travel beside the slimmed tree (scripts/gpu/slim_tree.sh off, ~24 MB):
 #
-#   .warp_a (22 MB, with .whl), .warp_b (38 MB), .warp_c (the rest)
+#   .warp_a (22 MB; travels with .whl, the MuJoCo wheels, 18 MB), .warp_b (38 MB), .warp_c (the rest)
 #
 # The three calls must follow each other within the device's idle release (30 s), since the parts wait in the
 # machine's /tmp between calls:
@@ -14,7 +14,8 @@
 #   2. carry [".warp_b"]:          cp .warp_b/part_b /tmp/wp/
 #   3. carry [".warp_c"]:          cp .warp_c/part_c /tmp/wp/ && cat /tmp/wp/part_? | xz -d | tar -x -C /tmp/site
 #        && export PYTHONPATH=/tmp/site:$PWD && python3 benchmarks/warp_backend.py ... --json $OUT/warp_backend.json
-# Warp compiles its kernels on first use (over 3 minutes for our step on an H100 host); end the last call with
+# Warp compiles its kernels on first use (83 s of logged module loads for spatial's step at 4096 worlds on an H100, and not
+# finished within a 200 s run); end the last call with
 # `tar -czf $OUT/warp_cache.tgz -C ~/.cache warp` so a later call can carry the compiled kernels.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
