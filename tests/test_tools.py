@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from t2vla_jax.bases import write_index
@@ -823,3 +824,30 @@ def test_gap_vs_change_finds_greedy_falling_where_samples_fail(tmp_path):
     write("greedy_only", 16, before)
     with pytest.raises(SystemExit, match="no sampled evaluation"):
         gap_vs_change.per_task(str(tmp_path / "greedy_only"))
+    assert "auroc_first" not in table  # no per-rollout records: no AUROC column
+
+    # records of 2 epochs x 3 tasks x 1 group of 4: the advantage ranks success right on a, wrongly on c,
+    # and b never mixes outcomes; a random advantage on the second epoch must not reach the first half
+    rows = {k: [] for k in ("epoch", "group", "task", "valid", "success", "advantage", "length")}
+    rng = np.random.default_rng(0)
+    for epoch in (0, 1):
+        for task in range(3):
+            success = [1, 1, 1, 1] if task == 1 else [1, 0, 1, 0]
+            adv = rng.normal(size=4) if epoch else np.where(success, 1.0, -1.0) * (1 if task == 0 else -1)
+            rows["epoch"] += [epoch] * 4
+            rows["group"] += [task] * 4
+            rows["task"] += [task] * 4
+            rows["valid"] += [1] * 4
+            rows["success"] += success
+            rows["advantage"] += list(adv)
+            rows["length"] += [10] * 4
+        os.makedirs(tmp_path / "arm_s0" / "rollouts", exist_ok=True)
+    arrays = {k: np.asarray(v) for k, v in rows.items()}
+    for epoch in (0, 1):
+        m = arrays["epoch"] == epoch
+        np.savez(tmp_path / "arm_s0" / "rollouts" / f"epoch_{epoch:04d}.npz",
+                 chunk_logp=np.zeros((int(m.sum()), 2)), **{k: v[m] for k, v in arrays.items()})
+    table = gap_vs_change.arm_table([str(tmp_path / "arm_s0")], n_boot=200)
+    assert table["auroc_first"] == [pytest.approx(1.0), None, pytest.approx(0.0)]
+    assert table["r_gap_auroc"] == pytest.approx(-1.0)  # two finite tasks: gaps 0.1 and 0.5
+    assert "10 / +10.0 / 1.00" in gap_vs_change.markdown({"arm": table})
