@@ -828,25 +828,15 @@ def test_gap_vs_change_finds_greedy_falling_where_samples_fail(tmp_path):
 
     # records of 2 epochs x 3 tasks x 1 group of 4: the advantage ranks success right on a, wrongly on c,
     # and b never mixes outcomes; a random advantage on the second epoch must not reach the first half
-    rows = {k: [] for k in ("epoch", "group", "task", "valid", "success", "advantage", "length")}
+    os.makedirs(tmp_path / "arm_s0" / "rollouts")
+    success = np.array([[1, 0, 1, 0], [1, 1, 1, 1], [1, 0, 1, 0]])
+    task = np.repeat(np.arange(3), 4)
     rng = np.random.default_rng(0)
     for epoch in (0, 1):
-        for task in range(3):
-            success = [1, 1, 1, 1] if task == 1 else [1, 0, 1, 0]
-            adv = rng.normal(size=4) if epoch else np.where(success, 1.0, -1.0) * (1 if task == 0 else -1)
-            rows["epoch"] += [epoch] * 4
-            rows["group"] += [task] * 4
-            rows["task"] += [task] * 4
-            rows["valid"] += [1] * 4
-            rows["success"] += success
-            rows["advantage"] += list(adv)
-            rows["length"] += [10] * 4
-        os.makedirs(tmp_path / "arm_s0" / "rollouts", exist_ok=True)
-    arrays = {k: np.asarray(v) for k, v in rows.items()}
-    for epoch in (0, 1):
-        m = arrays["epoch"] == epoch
-        np.savez(tmp_path / "arm_s0" / "rollouts" / f"epoch_{epoch:04d}.npz",
-                 chunk_logp=np.zeros((int(m.sum()), 2)), **{k: v[m] for k, v in arrays.items()})
+        adv = rng.normal(size=(3, 4)) if epoch else np.where(success, 1.0, -1.0) * np.array([[1], [1], [-1]])
+        np.savez(tmp_path / "arm_s0" / "rollouts" / f"epoch_{epoch:04d}.npz", epoch=np.full(12, epoch),
+                 group=task, task=task, valid=np.ones(12, int), success=success.ravel(), advantage=adv.ravel(),
+                 length=np.full(12, 10), chunk_logp=np.zeros((12, 2)))
     table = gap_vs_change.arm_table([str(tmp_path / "arm_s0")], n_boot=200)
     assert table["auroc_first"] == [pytest.approx(1.0), None, pytest.approx(0.0)]
     assert table["r_gap_auroc"] == pytest.approx(-1.0)  # two finite tasks: gaps 0.1 and 0.5
