@@ -164,6 +164,11 @@ class TTRLConfig:
     # advantage 0): 4 such steps at lr 1e-4 moved the tiny policy by ~0.6 nats per token
     entropy_coef: float = 0.0
     grad_clip: float = 2.0  # global gradient-norm clip
+    # PPO's early stop (as in Stable-Baselines3): > 0 skips an epoch's remaining minibatch steps once a
+    # minibatch's approximate KL to the rollout policy, measured before its step, passes 1.5 x early_stop_kl. It
+    # bounds the update where the lr and the number of steps were tuned for another policy or batch (the flow
+    # policy's first epoch at 64 x 8 and lr 1e-4 reaches approx. KL 1.1-1.6). 0: off (no extra ops compiled)
+    early_stop_kl: float = 0.0
     update_epochs: int = 1  # passes over the epoch's rollouts
     minibatches: int = 8  # minibatches per pass
     # one of grpo.LOSS_AGGS: token_mean (DAPO/veRL), seq_sum_mean (Eq. 14), seq_mean_token_mean
@@ -490,6 +495,7 @@ def validate(cfg: Config) -> Config:
     _float("ttrl.clip_high", t.clip_high, 0)
     _float("ttrl.entropy_coef", t.entropy_coef, 0)
     _float("ttrl.grad_clip", t.grad_clip, 0, open_lo=True)
+    _float("ttrl.early_stop_kl", t.early_stop_kl, 0)
     _int("ttrl.update_epochs", t.update_epochs, 1)
     _int("ttrl.minibatches", t.minibatches, 1)
     _choice("ttrl.loss_agg", t.loss_agg, LOSS_AGGS)

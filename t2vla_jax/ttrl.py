@@ -355,15 +355,24 @@ class Trainer:
             return loss, {"pg_loss": pg, "entropy": entropy, **extra, **diag}
 
         def step(carry, idx):
-            params, opt_state = carry
+            params, opt_state, stopped = carry
             (loss, diag), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, idx)
-            updates, opt_state = self.optimizer.update(grads, opt_state, params)
-            params = optax.apply_updates(params, updates)
-            return (params, opt_state), {"loss": loss, "grad_norm": optax.global_norm(grads), **diag}
+            updates, new_opt_state = self.optimizer.update(grads, opt_state, params)
+            new_params = optax.apply_updates(params, updates)
+            extra = {}
+            if t.early_stop_kl > 0:  # a static switch: the default program has no early stop
+                stopped = stopped | (diag["approx_kl"] > 1.5 * t.early_stop_kl)
+                keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+                    lambda a, b: jnp.where(stopped, b, a), new, old)
+                new_params, new_opt_state = keep(new_params, params), keep(new_opt_state, opt_state)
+                extra = {"update_steps_taken": 1.0 - stopped.astype(jnp.float32)}
+            out = {"loss": loss, "grad_norm": optax.global_norm(grads), **diag, **extra}
+            return (new_params, new_opt_state, stopped), out
 
         perms = jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(key, t.update_epochs))
         batches = perms.reshape(t.update_epochs * t.minibatches, mb)
-        (params, opt_state), diags = jax.lax.scan(step, (state.params, state.opt_state), batches)
+        init = (state.params, state.opt_state, jnp.zeros((), bool))
+        (params, opt_state, _), diags = jax.lax.scan(step, init, batches)
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, diags)
 
     def rollout_phase(self, state: TrainState, stats=None):

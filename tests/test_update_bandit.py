@@ -193,3 +193,51 @@ def test_warmup_epochs_is_checked_against_the_run_length():
 
     with pytest.raises(ConfigError, match=r"ttrl.warmup_epochs must be an integer in \[0, 5\], got 6"):
         load_config(None, ["ttrl.epochs=5", "ttrl.warmup_epochs=6"])
+
+
+def test_early_stop_kl_skips_the_steps_after_the_policy_has_moved(env):
+    """``ttrl.early_stop_kl``: once a minibatch's approximate KL to the rollout policy passes 1.5 x the target,
+    the epoch's remaining steps leave the parameters as they are. At lr 3e-3 the first step moves the policy far
+    past a target of 1e-4, so of the 4 steps (2 passes x 2 minibatches) one is taken and the policy moves less
+    than without the stop; a target no step reaches gives the same parameters as no stop (a stop that is never
+    triggered, or one that flags steps but still applies them, fails)."""
+    def run(early_stop_kl):
+        cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", "ttrl.lr=3e-3",
+                                 "ttrl.update_epochs=2", "ttrl.minibatches=2", "ttrl.groups=2", "ttrl.group_size=4",
+                                 f"ttrl.early_stop_kl={early_stop_kl}"])
+        policy = make_policy(cfg.policy)
+        params = policy.init(jax.random.PRNGKey(0), observation_spec(32))
+        tr = ttrl.Trainer(cfg, env, policy, _stats())
+        state = tr.init_state(params, 0)
+        obs = _obs(3)
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
+        _, aux = jax.jit(tr.policy.sample)(params, flat, jax.random.PRNGKey(0), 1.0)
+        aux = jax.tree_util.tree_map(lambda x: x.reshape((N, C) + x.shape[1:]), aux)
+        rec = {"obs": obs, "aux": aux, "log_prob": aux.log_prob}
+        adv = jnp.array([1.0, -1.0, 0.5, -0.5, 1.0, -1.0, 0.5, -0.5])
+        new, _, diag = jax.jit(tr.update_phase)(state, rec, jnp.ones((N, C), bool), adv)
+        moved = float(optax_norm(new, params))
+        return new, moved, diag
+
+    import optax
+
+    def optax_norm(a, b):
+        return optax.global_norm(jax.tree_util.tree_map(lambda x, y: x - y, a, b))
+
+    off, moved_off, diag_off = run(0.0)
+    assert "update_steps_taken" not in diag_off
+    _, moved_stop, diag_stop = run(1e-4)
+    assert float(diag_stop["update_steps_taken"]) == 0.25
+    assert 0 < moved_stop < 0.8 * moved_off, (moved_stop, moved_off)
+    never, _, diag_never = run(1e3)
+    assert float(diag_never["update_steps_taken"]) == 1.0
+    # two programs round differently, and Adam turns a rounding-level gradient into a step of up to the lr, so
+    # the parameters agree in distance travelled rather than bit for bit
+    assert float(optax_norm(never, off)) < 0.05 * moved_off
+
+
+def test_early_stop_kl_is_checked():
+    from t2vla_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"ttrl.early_stop_kl"):
+        load_config(None, ["ttrl.early_stop_kl=-0.1"])
