@@ -1,0 +1,105 @@
+stage: ttrl
+seed: 0
+run_dir: runs/fes_cpu/cpu_flow_lr1e-4_mb2
+resume: false
+overwrite: false
+progress: false
+env:
+  suite: spatial
+  tasks:
+  - next_to_green_box
+  - left_of_red_block
+  image_size: 32
+  wrist_camera: false
+  max_steps: null
+  states: selection
+policy:
+  kind: flow
+  size: small
+  horizon: 8
+  n_bins: 256
+  decode: argmax
+  decode_sigma: 2.0
+  denoise_steps: 5
+  noise_level: 0.5
+  flow_expert: mlp
+  flow_confidence: sde
+  flow_confidence_draws: 4
+  flow_confidence_bandwidth: 0.1
+  keypoints: 0
+  object_aux: 0.0
+  object_frame: world
+  execute: 8
+demos:
+  per_task: 10
+  path: null
+  hold_steps: 16
+  keep_failed: false
+  speed_min: 0.55
+  speed_max: 1.0
+sft:
+  steps: 600
+  batch_size: 32
+  lr: 0.001
+  weight_decay: 0.0001
+  warmup: 50
+  log_every: 100
+  ema_decay: 0.0
+  augment_px: 2
+  checkpoint: null
+eval:
+  inits: 1
+  every: 0
+  videos: 0
+  sampled: false
+  video_size: 64
+reward:
+  mode: random
+  consensus: path_dtw
+  consensus_reference: group
+  consensus_voter_temperature: null
+  fusion: minmax
+  similarity: dtw
+  normalization: per_task
+  per_batch_advantage: false
+  kl_reduce: sum
+  random_p: 0.5
+  space: actions
+  pool_insert: before_scoring
+  length_neutral: false
+ttrl:
+  epochs: 2
+  groups: 8
+  group_size: 8
+  temperature: 1.0
+  init_source: eval
+  lr: 0.0001
+  schedule: constant
+  warmup_epochs: 0
+  weight_decay: 0.0
+  clip_low: 0.2
+  clip_high: 0.28
+  entropy_coef: 0
+  grad_clip: 2.0
+  early_stop_kl: 0.0
+  update_epochs: 1
+  minibatches: 2
+  loss_agg: seq_mean_token_mean
+  token_mask: acted
+  gripper_sign: true
+  kl_coef: 0
+  kl_loss_coef: 0.3
+  kl_target: 0.04
+  kl_horizon: 10000.0
+  adaptive_kl: false
+  pool_size: 5
+  horizon: robot_stop
+  confidence_temperature: sampling
+  confidence_chunks: 0
+  confidence_policy: current
+  record_rollouts: false
+  idle_chunks: 2
+  idle_threshold: 0.004
+  checkpoint_every: 2
+  keep_checkpoints: 3
+  base: bases/spatial_flow_fewshot
