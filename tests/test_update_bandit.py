@@ -47,15 +47,28 @@ def _obs(seed):
             "instruction": jnp.ones((N, C, 20), jnp.int32)}
 
 
+def _trainer(env, overrides):
+    """A trainer on ``env`` with the tests' small shapes plus ``overrides``, and its freshly initialised params."""
+    cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", *overrides])
+    policy = make_policy(cfg.policy)
+    return ttrl.Trainer(cfg, env, policy, _stats()), policy.init(jax.random.PRNGKey(0), observation_spec(32))
+
+
+def _recorded(tr, params, obs):
+    """Samples of ``params`` on ``obs`` recorded as an epoch records them: (flat obs, flat aux, rec)."""
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
+    _, aux = jax.jit(tr.policy.sample)(params, flat, jax.random.PRNGKey(0), 1.0)
+    rec = {"obs": obs, "aux": jax.tree_util.tree_map(lambda x: x.reshape((N, C) + x.shape[1:]), aux),
+           "log_prob": aux.log_prob.reshape(N, C, -1)}
+    return flat, aux, rec
+
+
 def _bandit(env, kind, levers, sign, iters):
     """Expected reward of the policy before and after ``iters`` updates with advantages times ``sign``."""
     extra = ["policy.kind=" + kind, "ttrl.lr=3e-3", "ttrl.entropy_coef=0", "ttrl.schedule=constant",
              "ttrl.update_epochs=2", "ttrl.minibatches=2", "ttrl.groups=2", "ttrl.group_size=4",
              "ttrl.temperature=1.0", *LEVERS[levers]]
-    cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", *extra])
-    policy = make_policy(cfg.policy)
-    params = policy.init(jax.random.PRNGKey(0), observation_spec(32))
-    tr = ttrl.Trainer(cfg, env, policy, _stats())
+    tr, params = _trainer(env, extra)
     state = tr.init_state(params, 0)
     obs = _obs(0)
     flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
@@ -129,21 +142,13 @@ def test_kl_loss_pulls_the_policy_back_to_the_sft_policy(env, kind):
     policy, so updates from parameters moved away from it must lower that KL (a flipped sign raises it);
     without the term the same updates leave the parameters as they are."""
     def run(kl_loss_coef):
-        cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", "policy.kind=" + kind,
-                                 "ttrl.lr=3e-3", "ttrl.entropy_coef=0", "ttrl.minibatches=2", "ttrl.groups=2",
-                                 "ttrl.group_size=4", f"ttrl.kl_loss_coef={kl_loss_coef}"])
-        policy = make_policy(cfg.policy)
-        ref = policy.init(jax.random.PRNGKey(0), observation_spec(32))
-        tr = ttrl.Trainer(cfg, env, policy, _stats())
+        tr, ref = _trainer(env, ["policy.kind=" + kind, "ttrl.lr=3e-3", "ttrl.entropy_coef=0", "ttrl.minibatches=2",
+                                 "ttrl.groups=2", "ttrl.group_size=4", f"ttrl.kl_loss_coef={kl_loss_coef}"])
         leaves, tree = jax.tree_util.tree_flatten(ref)
         keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
         moved = tree.unflatten([x + 0.05 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
         state = tr.init_state(ref, 0).replace(params=moved)  # ref_params stay the SFT policy's
-        obs = _obs(2)
-        flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
-        _, aux = jax.jit(tr.policy.sample)(moved, flat, jax.random.PRNGKey(0), 1.0)
-        rec = {"obs": obs, "aux": jax.tree_util.tree_map(lambda x: x.reshape((N, C) + x.shape[1:]), aux),
-               "log_prob": aux.log_prob.reshape(N, C, -1)}
+        flat, aux, rec = _recorded(tr, moved, _obs(2))
         kl = jax.jit(lambda p: jnp.mean(tr.policy.kl(p, ref, flat, aux)))
         update = jax.jit(tr.update_phase)
         before = float(kl(state.params))
@@ -201,28 +206,18 @@ def test_early_stop_kl_skips_the_steps_after_the_policy_has_moved(env):
     past a target of 1e-4, so of the 4 steps (2 passes x 2 minibatches) one is taken and the policy moves less
     than without the stop; a target no step reaches gives the same parameters as no stop (a stop that is never
     triggered, or one that flags steps but still applies them, fails)."""
-    def run(early_stop_kl):
-        cfg = load_config(None, ["env.tasks=[press_button, open_drawer]", "env.max_steps=16", "ttrl.lr=3e-3",
-                                 "ttrl.update_epochs=2", "ttrl.minibatches=2", "ttrl.groups=2", "ttrl.group_size=4",
-                                 f"ttrl.early_stop_kl={early_stop_kl}"])
-        policy = make_policy(cfg.policy)
-        params = policy.init(jax.random.PRNGKey(0), observation_spec(32))
-        tr = ttrl.Trainer(cfg, env, policy, _stats())
-        state = tr.init_state(params, 0)
-        obs = _obs(3)
-        flat = jax.tree_util.tree_map(lambda x: x.reshape((N * C,) + x.shape[2:]), obs)
-        _, aux = jax.jit(tr.policy.sample)(params, flat, jax.random.PRNGKey(0), 1.0)
-        aux = jax.tree_util.tree_map(lambda x: x.reshape((N, C) + x.shape[1:]), aux)
-        rec = {"obs": obs, "aux": aux, "log_prob": aux.log_prob}
-        adv = jnp.array([1.0, -1.0, 0.5, -0.5, 1.0, -1.0, 0.5, -0.5])
-        new, _, diag = jax.jit(tr.update_phase)(state, rec, jnp.ones((N, C), bool), adv)
-        moved = float(optax_norm(new, params))
-        return new, moved, diag
-
     import optax
 
-    def optax_norm(a, b):
-        return optax.global_norm(jax.tree_util.tree_map(lambda x, y: x - y, a, b))
+    def distance(a, b):
+        return float(optax.global_norm(jax.tree_util.tree_map(lambda x, y: x - y, a, b)))
+
+    def run(early_stop_kl):
+        tr, params = _trainer(env, ["ttrl.lr=3e-3", "ttrl.update_epochs=2", "ttrl.minibatches=2", "ttrl.groups=2",
+                                    "ttrl.group_size=4", f"ttrl.early_stop_kl={early_stop_kl}"])
+        _, _, rec = _recorded(tr, params, _obs(3))
+        adv = jnp.array([1.0, -1.0, 0.5, -0.5, 1.0, -1.0, 0.5, -0.5])
+        new, _, diag = jax.jit(tr.update_phase)(tr.init_state(params, 0), rec, jnp.ones((N, C), bool), adv)
+        return new, distance(new, params), diag
 
     off, moved_off, diag_off = run(0.0)
     assert "update_steps_taken" not in diag_off
@@ -233,7 +228,7 @@ def test_early_stop_kl_skips_the_steps_after_the_policy_has_moved(env):
     assert float(diag_never["update_steps_taken"]) == 1.0
     # two programs round differently, and Adam turns a rounding-level gradient into a step of up to the lr, so
     # the parameters agree in distance travelled rather than bit for bit
-    assert float(optax_norm(never, off)) < 0.05 * moved_off
+    assert distance(never, off) < 0.05 * moved_off
 
 
 def test_early_stop_kl_is_checked():
