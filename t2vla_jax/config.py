@@ -166,8 +166,9 @@ class TTRLConfig:
     grad_clip: float = 2.0  # global gradient-norm clip
     # PPO's early stop (as in Stable-Baselines3): > 0 skips an epoch's remaining minibatch steps once a
     # minibatch's approximate KL to the rollout policy, measured before its step, passes 1.5 x early_stop_kl. It
-    # bounds the update where the lr and the number of steps were tuned for another policy or batch (the flow
-    # policy's first epoch at 64 x 8 and lr 1e-4 reaches approx. KL 1.1-1.6). 0: off (no extra ops compiled)
+    # bounds how many steps an epoch takes, not how far one step goes: on the flow CPU pair at lr 1e-4 a single
+    # step already reaches approx. KL ~2.9 (docs/RESULTS.md), where a lower lr or a warmup helps. 0: off (no extra
+    # ops compiled)
     early_stop_kl: float = 0.0
     update_epochs: int = 1  # passes over the epoch's rollouts
     minibatches: int = 8  # minibatches per pass
